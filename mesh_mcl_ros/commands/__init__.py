@@ -1,0 +1,1 @@
+"""Subcommands of ``mesh-mcl``; each module exposes ``register(subparsers)``."""

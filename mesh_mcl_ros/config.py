@@ -1,0 +1,351 @@
+"""One configuration schema for the CLI, the trainer, the evaluation and the ROS node.
+
+Every section is a dataclass; :class:`Config` holds one of each. A value is addressed by a dotted
+name (``filter.num_particles``), which is also the ROS parameter name. The resolved config is
+saved next to every result and inside every exported model (:func:`Config.to_dict`).
+
+Where the paper is silent, the default chosen here says so in its comment ("paper: silent").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+import typing
+from typing import Any
+
+import yaml
+
+from mesh_mcl_ros.errors import ConfigError
+
+#: Bumped whenever a field is renamed or its meaning changes; stored in exported models.
+SCHEMA_VERSION = 1
+
+
+@dataclass
+class SensorConfig:
+    """The LiDAR scan pattern (``mesh_mcl_ros.lidar.patterns``)."""
+
+    #: ``hesai_xt32`` (Hilti 2022 / Aesch), ``velodyne_vlp16``, ``ouster_os0_128`` or ``custom``.
+    pattern: str = 'hesai_xt32'
+    #: Custom pattern only: beam elevations in degrees.
+    custom_elevations_deg: list[float] = field(default_factory=lambda: [-15.0, 0.0, 15.0])
+    #: Custom pattern only: azimuth columns per revolution.
+    custom_azimuth_steps: int = 1024
+    #: Ray directions per simulated scan are subsampled to this many columns for training speed
+    #: (0 keeps the sensor's full horizontal resolution). Paper: silent.
+    sim_azimuth_steps: int = 360
+
+
+@dataclass
+class NoiseConfig:
+    """Noise added to simulated scans (paper: "noise to both the ray directions and the measured
+    distances"; magnitudes are silent, these are chosen near the XT32 data sheet)."""
+
+    #: Std-dev of the angular perturbation of every ray direction, degrees.
+    direction_sigma_deg: float = 0.15
+    #: Std-dev of the additive range noise, metres (XT32: +-1 cm typical, +-3 cm worst).
+    range_sigma_m: float = 0.02
+    #: Probability that a ray returns nothing (dark / specular surfaces).
+    dropout_prob: float = 0.05
+
+
+@dataclass
+class PreprocessConfig:
+    """Preprocessing of every scan, simulated or real (paper: 0.5-20 m, 4096 points)."""
+
+    min_range_m: float = 0.5
+    max_range_m: float = 20.0
+    #: Random downsample to exactly this many points; fewer are resampled with replacement.
+    num_points: int = 4096
+
+
+@dataclass
+class FloorConfig:
+    """Standable-floor extraction (paper Sec. III-A)."""
+
+    grid_spacing_m: float = 0.1
+    #: A hit is a floor point when the next intersection above it is this far away (typical
+    #: ceiling heights).
+    min_clearance_m: float = 2.0
+    max_clearance_m: float = 10.0
+
+
+@dataclass
+class VolumeConfig:
+    """Navigable volume V, the uniform fallback likelihood 1/V (paper Sec. III-C)."""
+
+    voxel_m: float = 1.0
+
+
+@dataclass
+class PoseConfig:
+    """Sensor poses sampled above floor points (paper Sec. III-A)."""
+
+    #: LiDAR mounting height above the floor, metres (paper: silent; ANYmal's XT32 sits at
+    #: about 0.6-0.7 m; handheld rigs are higher, hence the wide spread).
+    height_mean_m: float = 0.7
+    height_sigma_m: float = 0.15
+    height_min_m: float = 0.3
+    height_max_m: float = 1.8
+    #: Small random roll / pitch, degrees (std-dev); yaw is uniform.
+    roll_pitch_sigma_deg: float = 3.0
+
+
+@dataclass
+class ModelConfig:
+    """PointNet++ encoder + transformer MoG decoder (paper Sec. III-B, III-C)."""
+
+    #: ``decoder`` (the paper's transformer decoder) or ``diffusion`` (Krummenacher et al.).
+    head: str = 'decoder'
+    #: Adds the confidence head beta and trains with the confidence NLL.
+    confidence: bool = True
+    num_points: int = 4096
+    #: Set abstraction: centroids, radius (m), neighbours per ball, MLP widths (paper gives the
+    #: centroids, radii and output widths; nsample and the inner widths are silent).
+    sa_npoints: list[int] = field(default_factory=lambda: [2048, 512, 64])
+    sa_radii: list[float] = field(default_factory=lambda: [0.5, 1.0, 2.0])
+    sa_nsamples: list[int] = field(default_factory=lambda: [16, 16, 16])
+    sa_mlps: list[list[int]] = field(
+        default_factory=lambda: [[32, 64, 128], [128, 128, 256], [256, 256, 256]])
+    global_mlp: list[int] = field(default_factory=lambda: [256, 256])
+    d_model: int = 256
+    num_heads: int = 4
+    num_layers: int = 4
+    dim_feedforward: int = 1024
+    dropout: float = 0.1
+    num_hypotheses: int = 5
+    #: Lower bound added to the softplus of the sigma heads, metres (normalised units x scale).
+    sigma_min_m: float = 0.05
+    #: Diffusion head only: denoising steps.
+    diffusion_steps: int = 50
+
+
+@dataclass
+class TrainConfig:
+    """Trainer (paper: Adam, lr 1e-4, batch 16, 512 steps per epoch)."""
+
+    lr: float = 1e-4
+    batch_size: int = 16
+    steps_per_epoch: int = 512
+    epochs: int = 10
+    seed: int = 0
+    #: DataLoader worker processes simulating scans.
+    num_workers: int = 1
+    #: Fixed, seeded validation poses for Recall@2/1 m after each epoch.
+    val_size: int = 256
+    #: ``auto`` (bf16 on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA), ``bf16``, ``fp32``.
+    precision: str = 'auto'
+    grad_clip: float = 1.0
+
+
+@dataclass
+class MotionConfig:
+    """Motion-model noise (paper: zero-mean Gaussian whose sigma "is derived from the change in
+    pose ... together with the elapsed time"; the law is silent). Chosen law, per axis:
+    sigma_t = trans_per_m * |dt| + trans_per_s * dt_s, sigma_r = rot_per_rad * |dr| +
+    rot_per_s * dt_s, with sigma_z = z_factor * sigma_t."""
+
+    trans_per_m: float = 0.1
+    trans_per_s: float = 0.05
+    rot_per_rad: float = 0.1
+    rot_per_s: float = 0.02
+    z_factor: float = 0.3
+
+
+@dataclass
+class FilterConfig:
+    """Monte Carlo localization (paper Sec. III-E)."""
+
+    num_particles: int = 1000
+    #: kappa_sim-to-real; the confidence model uses kappa = kappa_s2r * beta.
+    kappa_s2r: float = 0.5
+    use_confidence: bool = True
+    #: Positions of this many random particles are replaced by the MoG means after resampling.
+    inject_k: int = 5
+    dbscan_eps_m: float = 1.0
+    dbscan_min_samples: int = 100
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation harness (paper Sec. IV)."""
+
+    recall_radii_m: list[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])
+    reinit_every: int = 10
+    #: ScanContext++ database size (paper: 1000 simulated scans).
+    scancontext_db_size: int = 1000
+    #: MoG for retrieval baselines: sigma (paper: 0.5 m) and top-K.
+    baseline_sigma_m: float = 0.5
+    seed: int = 1
+
+
+@dataclass
+class NodeConfig:
+    """ROS localizer node (``mesh_mcl_ros.ros``); names follow nav2_amcl where they exist."""
+
+    model_file: str = ''
+    mesh_file: str = ''
+    global_frame_id: str = 'map'
+    #: Empty: taken from the odometry message.
+    odom_frame_id: str = ''
+    base_frame_id: str = ''
+    #: base -> lidar extrinsic: x y z (m) qx qy qz qw.
+    lidar_extrinsic: list[float] = field(
+        default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    update_min_d: float = 0.2
+    update_min_a: float = 0.2
+    #: Maximum filter update rate, Hz (paper: about 1 Hz).
+    max_update_rate_hz: float = 1.0
+    points_qos_depth: int = 5
+    odom_qos_depth: int = 50
+
+
+@dataclass
+class Config:
+    """All sections. ``Config()`` is the documented default."""
+
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    floors: FloorConfig = field(default_factory=FloorConfig)
+    volume: VolumeConfig = field(default_factory=VolumeConfig)
+    poses: PoseConfig = field(default_factory=PoseConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    node: NodeConfig = field(default_factory=NodeConfig)
+
+    # ------------------------------------------------------------------ dict / YAML
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict, with ``schema_version``."""
+        d = dataclasses.asdict(self)
+        d['schema_version'] = SCHEMA_VERSION
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> Config:
+        """Build from a (partial) nested dict; unknown keys raise :class:`ConfigError`."""
+        cfg = cls()
+        data = dict(data or {})
+        version = data.pop('schema_version', SCHEMA_VERSION)
+        if version != SCHEMA_VERSION:
+            raise ConfigError(
+                f'config schema version {version} is not supported (this build reads '
+                f'{SCHEMA_VERSION}); re-create the file with "mesh-mcl config dump"')
+        for section, values in data.items():
+            if not isinstance(values, dict):
+                raise ConfigError(f'config section "{section}" must be a mapping')
+            for key, value in values.items():
+                cfg.set(f'{section}.{key}', value)
+        return cfg
+
+    @classmethod
+    def load(cls, path: str | Path) -> Config:
+        """Read a YAML file (a partial file overrides only what it names)."""
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f'config file {path} does not exist')
+        with path.open() as f:
+            data = yaml.safe_load(f) or {}
+        if not isinstance(data, dict):
+            raise ConfigError(f'{path}: top level must be a mapping of sections')
+        # A ROS parameter file nests everything under <node>: ros__parameters.
+        if len(data) == 1 and isinstance(next(iter(data.values())), dict) \
+                and 'ros__parameters' in next(iter(data.values())):
+            data = unflatten(next(iter(data.values()))['ros__parameters'])
+        return cls.from_dict(data)
+
+    def dump(self, path: str | Path) -> None:
+        """Write the full resolved config as YAML."""
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        with Path(path).open('w') as f:
+            yaml.safe_dump(self.to_dict(), f, sort_keys=False)
+
+    # ------------------------------------------------------------------ dotted access
+    def flat(self) -> dict[str, Any]:
+        """``{'filter.num_particles': 1000, ...}`` (the ROS parameter names)."""
+        out = {}
+        for section in dataclasses.fields(self):
+            obj = getattr(self, section.name)
+            for f in dataclasses.fields(obj):
+                out[f'{section.name}.{f.name}'] = getattr(obj, f.name)
+        return out
+
+    def get(self, dotted: str) -> Any:
+        section, key = _split(dotted)
+        return getattr(getattr(self, section), key)
+
+    def set(self, dotted: str, value: Any) -> None:
+        """Set one value, coerced and type-checked against the field's annotation."""
+        section, key = _split(dotted)
+        if not hasattr(self, section) or section == 'schema_version':
+            raise ConfigError(f'unknown config section "{section}" (in "{dotted}")')
+        obj = getattr(self, section)
+        hints = typing.get_type_hints(type(obj))
+        if key not in hints:
+            known = ', '.join(f.name for f in dataclasses.fields(obj))
+            raise ConfigError(f'unknown config key "{dotted}"; section "{section}" has: {known}')
+        setattr(obj, key, _coerce(dotted, value, hints[key]))
+
+    def override(self, items: list[str]) -> Config:
+        """Apply ``section.key=value`` strings (CLI ``--set``); values are parsed as YAML."""
+        for item in items:
+            if '=' not in item:
+                raise ConfigError(f'override "{item}" must look like section.key=value')
+            k, v = item.split('=', 1)
+            self.set(k.strip(), yaml.safe_load(v))
+        return self
+
+
+def unflatten(flat: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    """``{'a.b': 1}`` or ``{'a': {'b': 1}}`` -> ``{'a': {'b': 1}}`` (ROS parameters to sections)."""
+    out: dict[str, Any] = {}
+    for k, v in flat.items():
+        name = f'{prefix}.{k}' if prefix else k
+        if isinstance(v, dict):
+            for section, values in unflatten(v, name).items():
+                out.setdefault(section, {}).update(values)
+            continue
+        section, key = _split(name)
+        out.setdefault(section, {})[key] = v
+    return out
+
+
+def _split(dotted: str) -> tuple[str, str]:
+    parts = dotted.split('.')
+    if len(parts) != 2 or not all(parts):
+        raise ConfigError(f'config name "{dotted}" must be section.key')
+    return parts[0], parts[1]
+
+
+def _coerce(name: str, value: Any, hint: Any) -> Any:
+    origin = typing.get_origin(hint)
+    try:
+        if hint is bool:
+            if isinstance(value, bool):
+                return value
+            raise TypeError
+        if hint is int:
+            if isinstance(value, bool) or float(value) != int(value):
+                raise TypeError
+            return int(value)
+        if hint is float:
+            if isinstance(value, bool):
+                raise TypeError
+            return float(value)
+        if hint is str:
+            if not isinstance(value, str):
+                raise TypeError
+            return value
+        if origin is list:
+            (inner,) = typing.get_args(hint)
+            if not isinstance(value, (list, tuple)):
+                raise TypeError
+            return [_coerce(name, v, inner) for v in value]
+    except (TypeError, ValueError):
+        raise ConfigError(f'config value {name}={value!r} is not a valid {hint}') from None
+    return value
