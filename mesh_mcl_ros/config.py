@@ -302,7 +302,7 @@ class Config:
 
 
 def unflatten(flat: dict[str, Any], prefix: str = '') -> dict[str, Any]:
-    """``{'a.b': 1}`` or ``{'a': {'b': 1}}`` -> ``{'a': {'b': 1}}`` (ROS parameters to sections)."""
+    """``{'a.b': 1}`` or ``{'a': {'b': 1}}`` -> ``{'a': {'b': 1}}`` (ROS params)."""
     out: dict[str, Any] = {}
     for k, v in flat.items():
         name = f'{prefix}.{k}' if prefix else k
