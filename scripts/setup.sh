@@ -42,9 +42,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 log 'installing pinned dependencies (first run downloads torch, ~3 GB)'
-"$VENV/bin/python" -m pip install -q --disable-pip-version-check \
-  -r requirements.txt -r requirements-test.txt -c constraints.txt >&2
-"$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e . >&2
+pip_log="$VENV/pip-install.log"
+pip_install() {
+  "$VENV/bin/python" -m pip install --disable-pip-version-check "$@" >>"$pip_log" 2>&1 || {
+    tail -n 40 "$pip_log" >&2; log "pip install failed; full log: $pip_log"; exit 1; }
+}
+: >"$pip_log"
+pip_install -r requirements.txt -r requirements-test.txt -c constraints.txt
+pip_install --no-deps --no-build-isolation -e .
 rm -f "$VENV"/.installed-*
 touch "$VENV/.installed-$stamp_src"
 log 'done'
