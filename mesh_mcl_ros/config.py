@@ -179,6 +179,38 @@ class EvalConfig:
     #: MoG for retrieval baselines: sigma (paper: 0.5 m) and top-K.
     baseline_sigma_m: float = 0.5
     seed: int = 1
+    #: Evaluation step rate, Hz (paper: "propagated with predictions at roughly 1 Hz").
+    rate_hz: float = 1.0
+    #: Query trajectories and evaluation steps per trajectory (paper: silent).
+    num_trajectories: int = 5
+    steps_per_trajectory: int = 120
+    #: Variant of the map the query scans are simulated in (``worlds.as_built``).
+    as_built_level: str = 'light'
+    #: Odometry fed to the filter: ``noisy_gt`` (paper: ground-truth delta + zero-mean noise)
+    #: or ``drift`` (``trajectories.odometry_with_drift``).
+    odometry: str = 'noisy_gt'
+    #: ``noisy_gt`` only: noise sigma = this factor x the motion.* law (paper: silent).
+    odom_noise_scale: float = 0.5
+    #: Sim-to-real gap of the query scans (paper: real scans; these are chosen): training noise
+    #: sigmas are multiplied by these factors, ...
+    query_range_sigma_factor: float = 2.0
+    query_direction_sigma_factor: float = 1.5
+    #: ... the ray dropout probability replaced by this one, ...
+    query_dropout_prob: float = 0.15
+    #: ... the sensor raised by this much over the planned poses (another mounting height), ...
+    query_height_offset_m: float = 0.05
+    #: ... and the pattern simulated at this azimuth resolution (0: the sensor's full one).
+    query_azimuth_steps: int = 512
+    #: Recovery experiment (paper's third claim): trials, step budget, success radius, and the
+    #: spread of the particles forced onto the wrong pose (paper: silent).
+    recovery_trials: int = 10
+    recovery_budget_steps: int = 20
+    recovery_radius_m: float = 1.0
+    recovery_jitter_m: float = 0.2
+    #: Fig. 5 colour scale of the place recognition error, metres (paper: 0-4 m).
+    plot_error_max_m: float = 4.0
+    #: Continuous-mode particle snapshots drawn per storey.
+    plot_snapshots: int = 4
 
 
 @dataclass
