@@ -152,6 +152,9 @@ class MotionConfig:
     rot_per_rad: float = 0.1
     rot_per_s: float = 0.02
     z_factor: float = 0.3
+    #: Roll / pitch noise sigma = rp_factor * sigma_r (yaw gets sigma_r): a legged-inertial
+    #: estimator observes gravity, so tilt drifts far less than heading. Paper: silent.
+    rp_factor: float = 0.2
 
 
 @dataclass
@@ -166,6 +169,18 @@ class FilterConfig:
     inject_k: int = 5
     dbscan_eps_m: float = 1.0
     dbscan_min_samples: int = 100
+    #: Estimate.converged: the largest cluster holds more than this share of the particles ...
+    converged_min_fraction: float = 0.5
+    #: ... and its horizontal spread (sqrt of the largest eigenvalue of its x-y covariance) is
+    #: below this, metres. Paper: silent.
+    converged_max_xy_std_m: float = 1.0
+    #: ParticleFilter.set_pose without a covariance: std-devs of the particle cloud drawn
+    #: around the given pose (x, y; z; yaw; roll and pitch). Paper: silent (nav2_amcl's
+    #: initial_cov is 0.5 m, 0.26 rad).
+    init_sigma_xy_m: float = 0.5
+    init_sigma_z_m: float = 0.1
+    init_sigma_yaw_deg: float = 15.0
+    init_sigma_roll_pitch_deg: float = 2.0
 
 
 @dataclass
@@ -178,6 +193,19 @@ class EvalConfig:
     scancontext_db_size: int = 1000
     #: MoG for retrieval baselines: sigma (paper: 0.5 m) and top-K.
     baseline_sigma_m: float = 0.5
+    #: Retrieval baselines: matches kept as MoG components (paper: top K = 5).
+    baseline_top_k: int = 5
+    #: ScanContext (Kim & Kim, IROS 2018 / gisbi-kim/scancontext): 20 rings x 60 sectors; max
+    #: radius matched to the 20 m preprocessing range (the original's 80 m is for outdoor
+    #: scans); bin value = max z + lidar height (the original's LIDAR_HEIGHT = 2 m, so that
+    #: occupied bins are > 0 and empty bins are 0); ring-key KD-tree candidates (original: 10).
+    scancontext_rings: int = 20
+    scancontext_sectors: int = 60
+    scancontext_max_radius_m: float = 20.0
+    scancontext_lidar_height_m: float = 2.0
+    scancontext_candidates: int = 10
+    #: Random baseline: size of the pool of simulated poses it draws from.
+    random_pool_size: int = 1000
     seed: int = 1
     #: Evaluation step rate, Hz (paper: "propagated with predictions at roughly 1 Hz").
     rate_hz: float = 1.0
