@@ -1,0 +1,74 @@
+"""QoS profiles of every topic, following nav2_amcl where it has the topic.
+
+=================  ======================================  =================================
+topic              profile                                 nav2_amcl
+=================  ======================================  =================================
+points (sub)       sensor data: best effort, volatile      scan: SensorDataQoS
+odom (sub)         reliable, volatile, depth odom_qos      (tf)
+initialpose (sub)  reliable, volatile                      SystemDefaultsQoS
+pose (pub)         reliable, transient local, depth 1      amcl_pose: same
+particle_cloud     best effort, volatile (sensor data)     particle_cloud: SensorDataQoS
+hypotheses         reliable, volatile, depth 1             (none)
+diagnostics        reliable, volatile, depth 10            (diagnostic_updater)
+replay topics      reliable, volatile, depth REPLAY_DEPTH  (ros2 bag play default)
+/clock (replay)    reliable, volatile, depth 1             (compatible with any subscriber)
+=================  ======================================  =================================
+
+A reliable publisher matches best-effort subscribers, so the replay's reliable profile feeds
+the node's sensor-data subscription as well as reliable tools.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+#: History depth of the replay's publishers.
+REPLAY_DEPTH = 10
+DIAGNOSTICS_DEPTH = 10
+#: nav2's SensorDataQoS depth.
+SENSOR_DATA_DEPTH = 5
+
+
+def _profile(depth: int, reliable: bool, latched: bool = False) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def points(depth: int) -> QoSProfile:
+    """``points`` subscription: sensor data (best effort) so a slow node never stalls a driver."""
+    return _profile(depth, reliable=False)
+
+
+def odom(depth: int) -> QoSProfile:
+    return _profile(depth, reliable=True)
+
+
+def initialpose(depth: int) -> QoSProfile:
+    return _profile(depth, reliable=True)
+
+
+def pose() -> QoSProfile:
+    """``pose``: the latest estimate stays available to late joiners (nav2's amcl_pose)."""
+    return _profile(1, reliable=True, latched=True)
+
+
+def particle_cloud() -> QoSProfile:
+    return _profile(SENSOR_DATA_DEPTH, reliable=False)
+
+
+def hypotheses() -> QoSProfile:
+    return _profile(1, reliable=True)
+
+
+def diagnostics() -> QoSProfile:
+    return _profile(DIAGNOSTICS_DEPTH, reliable=True)
+
+
+def replay() -> QoSProfile:
+    return _profile(REPLAY_DEPTH, reliable=True)
+
+
+def clock() -> QoSProfile:
+    return _profile(1, reliable=True)
