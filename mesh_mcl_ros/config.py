@@ -260,6 +260,24 @@ class NodeConfig:
     max_update_rate_hz: float = 1.0
     points_qos_depth: int = 5
     odom_qos_depth: int = 50
+    initialpose_qos_depth: int = 1
+    #: Standing still, the filter still updates at this rate, Hz (0: only after update_min_d /
+    #: update_min_a of motion or a request_nomotion_update call, as nav2_amcl does). Paper:
+    #: continuous MCL at about 1 Hz.
+    nomotion_update_rate_hz: float = 1.0
+    #: A cloud may be this much newer than the newest odometry sample (that sample is then
+    #: used); a later cloud is dropped as "no odometry", seconds. Paper: silent.
+    odom_tolerance_s: float = 0.2
+    #: Odometry history kept for interpolation at cloud stamps, seconds.
+    odom_buffer_s: float = 10.0
+    #: A stamp this much older than the newest one seen is a time jump (bag loop, simulator
+    #: reset): the localizer warns, resets and re-initialises globally; a smaller step back
+    #: drops the cloud as stale, seconds.
+    time_jump_threshold_s: float = 1.0
+    #: Diagnostics are published after every update and at least this often, seconds.
+    diagnostics_period_s: float = 1.0
+    #: Seed of the localizer's random generator (runs are reproducible).
+    seed: int = 0
 
 
 @dataclass
