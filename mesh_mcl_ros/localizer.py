@@ -1,0 +1,448 @@
+"""The online localization pipeline, ROS-free: odometry buffer + observation model + filter.
+
+Used by the ROS node (:mod:`mesh_mcl_ros.ros.localizer_node`), ``mesh-mcl localize-bag`` and
+the demo. It speaks numpy: odometry poses ``odom -> base`` with stamps in seconds, clouds
+``(N, 3)`` float32 in the LiDAR frame. The particles are LiDAR (sensor) poses in the map frame,
+like the training poses (paper Sec. III-E: "particles are placed at valid robot poses ... the
+same procedure used for generating training poses"); the base -> lidar extrinsic
+(``node.lidar_extrinsic``) maps odometry into sensor motion and the estimate back to the base.
+
+One update (:meth:`Localizer.process`), gated like nav2_amcl:
+
+1. drop the cloud if it is not newer than the newest one processed (stale), or reset on a
+   time jump;
+2. interpolate the odometry at the cloud stamp (no odometry there: dropped);
+3. skip it if the last update is less than ``1 / max_update_rate_hz`` ago (rate limit, not a
+   drop), or if the base moved less than ``update_min_d`` / ``update_min_a`` and the last
+   update is less than ``1 / nomotion_update_rate_hz`` ago;
+4. preprocess (range cut, downsample), run the observation source -> MoG, then
+   predict (odometry delta since the last update) -> weigh -> resample -> inject -> estimate.
+
+Threading: :meth:`add_odometry` may be called from another thread than the rest (the node's
+odometry callback); everything else must be called from one thread.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+from dataclasses import dataclass
+import logging
+import threading
+import time
+from typing import Any, Optional
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import ConfigError, InputError
+from mesh_mcl_ros.filter import Estimate, InitSampler, ObservationSource, ParticleFilter
+from mesh_mcl_ros.lidar import preprocess
+from mesh_mcl_ros.model.mog import MoG
+
+#: Quaternions whose norm is further than this from 1 are refused as extrinsics.
+QUAT_NORM_TOL = 1e-3
+
+
+@dataclass
+class Counters:
+    """What happened to the inputs so far (diagnostics; ``dropped_*`` are losses)."""
+
+    clouds: int = 0             #: clouds given to :meth:`Localizer.process`
+    updates: int = 0            #: filter updates done
+    rate_limited: int = 0       #: skipped by max_update_rate_hz (by design, not a drop)
+    no_motion: int = 0          #: skipped: moved less than update_min_d / update_min_a
+    dropped_stale: int = 0      #: not newer than the newest cloud processed
+    dropped_no_odom: int = 0    #: no odometry at the cloud stamp
+    dropped_invalid: int = 0    #: nothing usable left after preprocessing
+    odom_out_of_order: int = 0  #: odometry samples not newer than the newest one (ignored)
+    resets: int = 0             #: time jumps backwards -> global re-initialisation
+
+    @property
+    def dropped(self) -> int:
+        return self.dropped_stale + self.dropped_no_odom + self.dropped_invalid
+
+
+@dataclass(frozen=True)
+class Update:
+    """The result of one filter update.
+
+    Attributes:
+        stamp: cloud stamp, seconds.
+        estimate: the filter's estimate of the LiDAR pose in the map frame.
+        pose: ``(7,)`` base pose in the map frame (extrinsic applied).
+        covariance: ``(6, 6)`` of ``pose`` (x, y, z, rotation about fixed x, y, z), m / rad.
+        mog: the observation model's output for this cloud.
+        beta: the MoG's confidence gate.
+        n_clusters: DBSCAN clusters of the particle set.
+        converged: the filter's convergence flag.
+        n_eff: effective sample size ``1 / sum(w^2)`` of the weights before resampling.
+        model_latency_ms: wall time of the observation source call.
+        process_latency_ms: wall time of the whole update.
+        counters: a snapshot of :class:`Counters` after this update.
+    """
+
+    stamp: float
+    estimate: Estimate
+    pose: np.ndarray
+    covariance: np.ndarray
+    mog: MoG
+    beta: float
+    n_clusters: int
+    converged: bool
+    n_eff: float
+    model_latency_ms: float
+    process_latency_ms: float
+    counters: Counters
+
+
+class OdometryBuffer:
+    """Thread-safe, time-ordered ``odom -> base`` poses with interpolation (seconds, metres).
+
+    Positions are interpolated linearly, orientations by slerp.
+    """
+
+    def __init__(self, max_age_s: float) -> None:
+        self.max_age_s = float(max_age_s)
+        self._stamps: list[float] = []
+        self._poses: list[np.ndarray] = []
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def newest_stamp(self) -> Optional[float]:
+        with self._lock:
+            return self._stamps[-1] if self._stamps else None
+
+    def clear(self) -> None:
+        with self._lock:
+            self._stamps.clear()
+            self._poses.clear()
+
+    def add(self, stamp: float, pose: np.ndarray) -> bool:
+        """Append a pose ``(7,)``; returns False (and ignores it) unless it is the newest."""
+        pose = np.asarray(pose, dtype=np.float64).reshape(7)
+        with self._lock:
+            if self._stamps and stamp <= self._stamps[-1]:
+                return False
+            self._stamps.append(float(stamp))
+            self._poses.append(pose)
+            cut = bisect.bisect_left(self._stamps, stamp - self.max_age_s)
+            if cut > 0 and len(self._stamps) - cut >= 2:
+                del self._stamps[:cut]
+                del self._poses[:cut]
+            return True
+
+    def at(self, stamp: float, tolerance_s: float) -> Optional[np.ndarray]:
+        """The pose ``(7,)`` at ``stamp``, or None when the buffer does not cover it.
+
+        Stamps up to ``tolerance_s`` past the newest sample get the newest pose; stamps
+        before the oldest sample are not covered.
+        """
+        with self._lock:
+            if not self._stamps:
+                return None
+            if stamp >= self._stamps[-1]:
+                return self._poses[-1].copy() if stamp - self._stamps[-1] <= tolerance_s \
+                    else None
+            i = bisect.bisect_right(self._stamps, stamp)
+            if i == 0:
+                return None
+            t0, t1 = self._stamps[i - 1], self._stamps[i]
+            p0, p1 = self._poses[i - 1], self._poses[i]
+        return interpolate_pose(p0, p1, (stamp - t0) / (t1 - t0))
+
+
+def interpolate_pose(p0: np.ndarray, p1: np.ndarray, alpha: float) -> np.ndarray:
+    """Pose ``(7,)`` a fraction ``alpha`` in [0, 1] of the way from ``p0`` to ``p1``."""
+    r0, r1 = geometry.rotation(p0), geometry.rotation(p1)
+    rot = r0 * Rotation.from_rotvec((r0.inv() * r1).as_rotvec() * alpha)
+    pos = (1.0 - alpha) * p0[:3] + alpha * p1[:3]
+    return geometry.make_pose(pos, rot.as_quat())
+
+
+def validate_config(cfg: Config) -> None:
+    """Refuse node / filter values the localizer cannot run with.
+
+    Raises:
+        ConfigError: naming the offending parameter (dotted name) and what to use instead.
+    """
+    node = cfg.node
+    checks: list[tuple[str, bool, str]] = [
+        ('node.update_min_d', node.update_min_d >= 0, 'must be >= 0 metres'),
+        ('node.update_min_a', node.update_min_a >= 0, 'must be >= 0 radians'),
+        ('node.max_update_rate_hz', node.max_update_rate_hz >= 0, 'must be >= 0 (0: no limit)'),
+        ('node.nomotion_update_rate_hz', node.nomotion_update_rate_hz >= 0,
+         'must be >= 0 (0: no updates without motion)'),
+        ('node.odom_tolerance_s', node.odom_tolerance_s >= 0, 'must be >= 0 seconds'),
+        ('node.odom_buffer_s', node.odom_buffer_s > 0, 'must be > 0 seconds'),
+        ('node.time_jump_threshold_s', node.time_jump_threshold_s > 0, 'must be > 0 seconds'),
+        ('node.diagnostics_period_s', node.diagnostics_period_s > 0, 'must be > 0 seconds'),
+        ('node.points_qos_depth', node.points_qos_depth >= 1, 'must be >= 1'),
+        ('node.odom_qos_depth', node.odom_qos_depth >= 1, 'must be >= 1'),
+        ('node.initialpose_qos_depth', node.initialpose_qos_depth >= 1, 'must be >= 1'),
+        ('node.global_frame_id', bool(node.global_frame_id.strip()), 'must not be empty'),
+        ('filter.num_particles', cfg.filter.num_particles >= 1, 'must be >= 1'),
+        ('filter.kappa_s2r', 0.0 <= cfg.filter.kappa_s2r <= 1.0, 'must lie in [0, 1]'),
+        ('preprocess.num_points', cfg.preprocess.num_points >= 1, 'must be >= 1'),
+    ]
+    for name, ok, what in checks:
+        if not ok:
+            raise ConfigError(f'parameter {name}={cfg.get(name)!r} {what}')
+    extrinsic = np.asarray(node.lidar_extrinsic, dtype=np.float64)
+    if extrinsic.shape != (7,) or not np.all(np.isfinite(extrinsic)) \
+            or abs(np.linalg.norm(extrinsic[3:]) - 1.0) > QUAT_NORM_TOL:
+        raise ConfigError(
+            f'parameter node.lidar_extrinsic={node.lidar_extrinsic!r} must be 7 finite numbers '
+            f'[x, y, z, qx, qy, qz, qw] with a unit quaternion (base -> lidar)')
+
+
+def shift_covariance(pose: np.ndarray, cov: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Covariance ``(6, 6)`` of the frame at ``offset`` ``(3,)`` (metres, in the body frame of
+    ``pose`` ``(7,)``) from the covariance ``cov`` of ``pose`` (first order).
+
+    With ``p' = p + R o`` and a small rotation ``d`` (x, y, z, roll, pitch, yaw order, small
+    angles about the map axes), ``dp' = dp - [R o]_x d``; the rotation block is unchanged.
+    Used between the base and the LiDAR frames (``node.lidar_extrinsic``).
+    """
+    lever = geometry.rotation(pose).apply(np.asarray(offset, dtype=np.float64))
+    skew = np.array([[0.0, -lever[2], lever[1]], [lever[2], 0.0, -lever[0]],
+                     [-lever[1], lever[0], 0.0]])
+    jac = np.eye(6)
+    jac[:3, 3:] = -skew
+    return jac @ np.asarray(cov, dtype=np.float64).reshape(6, 6) @ jac.T
+
+
+class Localizer:
+    """Odometry-gated MCL with a learned observation model (see module docstring).
+
+    Args:
+        config: the resolved configuration (``node``, ``filter``, ``motion``, ``preprocess``).
+        source: observation model: ``predict(points (M, 3) float32, sensor frame) -> MoG``.
+        init_sampler: draws initial particles ``(n, rng) -> (n, 7)`` LiDAR poses, map frame.
+        rng: the only random generator used (filter, preprocessing, initial poses).
+        log: a logger with ``info`` / ``warning`` (a ``logging.Logger`` or an rclpy logger).
+    """
+
+    def __init__(self, config: Config, source: ObservationSource, init_sampler: InitSampler,
+                 rng: np.random.Generator, log: Any = None) -> None:
+        validate_config(config)
+        self.config = config
+        self.source = source
+        self.init_sampler = init_sampler
+        self.rng = rng
+        self.log = log if log is not None else logging.getLogger(__name__)
+        self.extrinsic = np.asarray(config.node.lidar_extrinsic, dtype=np.float64)
+        self.extrinsic[3:] /= np.linalg.norm(self.extrinsic[3:])
+        self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng)
+        self.odometry = OdometryBuffer(config.node.odom_buffer_s)
+        self.counters = Counters()
+        self._reset_lock = threading.Lock()
+        self._pending_reset: Optional[str] = None
+        self._newest_cloud: Optional[float] = None
+        self._last_stamp: Optional[float] = None
+        self._last_odom: Optional[np.ndarray] = None
+        self._force_update = False
+        self._stamp: Optional[float] = None
+
+    # ------------------------------------------------------------------ inputs
+    def add_odometry(self, stamp: float, pose_odom_base: np.ndarray) -> None:
+        """Buffer one odometry pose ``(7,)`` (``odom -> base``) at ``stamp`` seconds.
+
+        A stamp older than the newest by more than ``node.time_jump_threshold_s`` is a time
+        jump: the buffer restarts and the filter is reset at the next :meth:`process`.
+        """
+        newest = self.odometry.newest_stamp
+        if newest is not None and stamp < newest - self.config.node.time_jump_threshold_s:
+            self.odometry.clear()
+            with self._reset_lock:
+                self._pending_reset = (f'odometry time jumped back {newest - stamp:.3f} s '
+                                       f'({newest:.3f} -> {stamp:.3f})')
+        if not self.odometry.add(stamp, pose_odom_base):
+            self.counters.odom_out_of_order += 1
+
+    def process(self, stamp: float, points_sensor: np.ndarray) -> Optional[Update]:
+        """Offer one cloud ``(N, 3)`` float32 (LiDAR frame) taken at ``stamp`` seconds.
+
+        Returns:
+            the :class:`Update` when the filter was updated, None when the cloud was gated
+            (rate limit, no motion) or dropped (stale, no odometry, nothing valid); the
+            reason is counted in :attr:`counters`.
+        """
+        t_start = time.perf_counter()
+        with self._reset_lock:
+            reason, self._pending_reset = self._pending_reset, None
+        if reason is not None:
+            self._reset(reason)
+        self.counters.clouds += 1
+        node = self.config.node
+        if self._newest_cloud is not None:
+            if stamp < self._newest_cloud - node.time_jump_threshold_s:
+                self._reset(f'cloud time jumped back {self._newest_cloud - stamp:.3f} s '
+                            f'({self._newest_cloud:.3f} -> {stamp:.3f})')
+                self.odometry.clear()
+            elif stamp <= self._newest_cloud:
+                self.counters.dropped_stale += 1
+                return None
+        odom = self.odometry.at(stamp, node.odom_tolerance_s)
+        if odom is None:
+            self.counters.dropped_no_odom += 1
+            return None
+        self._newest_cloud = stamp
+        if not self._due(stamp, odom):
+            return None
+        try:
+            points = preprocess(np.asarray(points_sensor, dtype=np.float32),
+                                self.config.preprocess, self.rng)
+        except InputError as exc:
+            self.counters.dropped_invalid += 1
+            self.log.warning(f'cloud at {stamp:.3f} s skipped: {exc}')
+            return None
+        self._stamp = stamp
+        t_model = time.perf_counter()
+        mog = self.source.predict(points)
+        model_ms = (time.perf_counter() - t_model) * 1e3
+        estimate, n_eff = self._filter_step(stamp, odom, mog)
+        self._last_stamp, self._last_odom, self._force_update = stamp, odom, False
+        self.counters.updates += 1
+        sensor_pose = geometry.make_pose(estimate.position, estimate.quat)
+        return Update(
+            stamp=stamp, estimate=estimate,
+            pose=geometry.compose(sensor_pose, geometry.inverse(self.extrinsic)),
+            covariance=shift_covariance(sensor_pose, estimate.covariance,
+                                        geometry.inverse(self.extrinsic)[:3]),
+            mog=mog, beta=float(mog.beta), n_clusters=int(estimate.n_clusters),
+            converged=bool(estimate.converged), n_eff=n_eff, model_latency_ms=model_ms,
+            process_latency_ms=(time.perf_counter() - t_start) * 1e3,
+            counters=dataclasses.replace(self.counters))
+
+    # ------------------------------------------------------------------ requests
+    def reinitialize(self) -> None:
+        """Global re-initialisation (nav2_amcl ``reinitialize_global_localization``)."""
+        self.filter.initialize()
+        self._last_stamp = self._last_odom = None
+        self._force_update = True
+
+    def set_initial_pose(self, pose_map_base: np.ndarray, covariance: np.ndarray) -> None:
+        """Draw the particles around a base pose ``(7,)`` in the map frame with covariance
+        ``(6, 6)`` (x, y, z m; roll, pitch, yaw rad; the ``initialpose`` topic)."""
+        pose = np.asarray(pose_map_base, dtype=np.float64).reshape(7)
+        self.filter.set_pose(geometry.compose(pose, self.extrinsic),
+                             shift_covariance(pose, covariance, self.extrinsic[:3]))
+        self._last_stamp = self._last_odom = None
+        self._force_update = True
+
+    def request_nomotion_update(self) -> None:
+        """Update at the next cloud regardless of motion and rate (nav2_amcl's service)."""
+        self._force_update = True
+
+    # ------------------------------------------------------------------ outputs
+    def particle_poses(self) -> np.ndarray:
+        """The particles as base poses in the map frame, ``(N, 7)``."""
+        return geometry.compose(np.array(self.filter.particles, dtype=np.float64),
+                                geometry.inverse(self.extrinsic))
+
+    @property
+    def current_stamp(self) -> Optional[float]:
+        """Stamp (seconds) of the cloud being (or last) given to the observation source."""
+        return self._stamp
+
+    # ------------------------------------------------------------------ internals
+    def _due(self, stamp: float, odom: np.ndarray) -> bool:
+        """Gate: True when this cloud should update the filter (counts the skips)."""
+        if self._force_update or self._last_stamp is None:
+            return True
+        node = self.config.node
+        elapsed = stamp - self._last_stamp
+        if node.max_update_rate_hz > 0 and elapsed < 1.0 / node.max_update_rate_hz:
+            self.counters.rate_limited += 1
+            return False
+        delta = geometry.relative(self._last_odom, odom)
+        moved = np.linalg.norm(delta[:3]) >= node.update_min_d \
+            or geometry.angle_between(geometry.IDENTITY[3:], delta[3:]) >= node.update_min_a
+        still_due = node.nomotion_update_rate_hz > 0 \
+            and elapsed >= 1.0 / node.nomotion_update_rate_hz
+        if not (moved or still_due):
+            self.counters.no_motion += 1
+            return False
+        return True
+
+    def _filter_step(self, stamp: float, odom: np.ndarray, mog: MoG) -> tuple[Estimate, float]:
+        """predict -> weigh -> resample -> inject -> estimate (paper Sec. III-E)."""
+        f = self.filter
+        if self._last_odom is not None:
+            # LiDAR motion: T_ls^-1 * (T_ob0^-1 T_ob1) * T_ls with T_ls the extrinsic.
+            s0 = geometry.compose(self._last_odom, self.extrinsic)
+            s1 = geometry.compose(odom, self.extrinsic)
+            f.predict(geometry.relative(s0, s1), stamp - self._last_stamp)
+        f.update(mog)
+        n_eff = float(f.n_eff)
+        f.resample()
+        f.inject(mog)
+        return f.estimate(), n_eff
+
+    def _reset(self, reason: str) -> None:
+        self.log.warning(f'{reason}: resetting the localizer (global re-initialisation)')
+        self.counters.resets += 1
+        self._newest_cloud = None
+        self.reinitialize()
+
+
+def load_building(config: Config) -> Any:
+    """The :class:`~mesh_mcl_ros.mesh.Building` of ``node.mesh_file`` (a mesh / IFC file or a
+    world name such as ``hall``)."""
+    from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.worlds import load_building_mesh
+
+    if not config.node.mesh_file:
+        raise ConfigError('parameter node.mesh_file is empty; set it to the map mesh (PLY, OBJ, '
+                          'IFC, ...) or a world name (hall, apartment, stairwell, site)')
+    return Building.from_mesh(load_building_mesh(config.node.mesh_file), config)
+
+
+def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
+                    source: ObservationSource | None = None,
+                    init_sampler: InitSampler | None = None, building: Any = None,
+                    log: Any = None) -> Localizer:
+    """The core-object factory of the node and ``localize-bag``; injected objects win.
+
+    Without injections it loads ``node.mesh_file`` into a Building (initial particles from its
+    pose sampler, as the training poses) and ``node.model_file`` as the observation model,
+    checked against the mesh fingerprint. ``rng`` defaults to ``default_rng(node.seed)``.
+    """
+    rng = rng if rng is not None else np.random.default_rng(config.node.seed)
+    if source is None or init_sampler is None:
+        building = building if building is not None else load_building(config)
+    if init_sampler is None:
+        init_sampler = building.sampler.sample
+    if source is None:
+        from mesh_mcl_ros.model import ObservationModel
+
+        if not config.node.model_file:
+            raise ConfigError('parameter node.model_file is empty; set it to an exported '
+                              'model file (mesh-mcl export)')
+        source = ObservationModel.load(config.node.model_file,
+                                       mesh_fingerprint=building.mesh_map.fingerprint)
+    return Localizer(config, source, init_sampler, rng, log=log)
+
+
+@dataclass
+class CoreFactory:
+    """Turns a Config into the node's :class:`Localizer` (see :func:`build_localizer`).
+
+    Injected objects replace what would be loaded from ``node.mesh_file`` /
+    ``node.model_file``, so the node runs without a trained model or a big mesh (tests, bench).
+    """
+
+    source: Optional[ObservationSource] = None
+    init_sampler: Optional[InitSampler] = None
+    building: Any = None
+    rng: Optional[np.random.Generator] = None
+
+    def __call__(self, config: Config, log: Any = None) -> Localizer:
+        return build_localizer(config, self.rng, source=self.source,
+                               init_sampler=self.init_sampler, building=self.building, log=log)
