@@ -1,0 +1,227 @@
+"""Exact DBSCAN on a voxel grid: the labels of ``sklearn.cluster.DBSCAN``, an order faster.
+
+The particle estimate (paper Sec. III-E) clusters N = 1000 positions with eps = 1 m and
+min_samples = 100. Once the filter has converged almost every particle is within 1 m of every
+other, so any method that lists neighbourhoods (sklearn, KD-tree ball queries) touches ~N^2
+pairs (sklearn: ~11 ms here). This module gets the same labels without listing them.
+
+Points are binned into cubic cells of side ``b = eps / (2 sqrt(3))``: any two points in the
+same or in adjacent cells (3 x 3 x 3 block) are within eps of each other, and neighbours can
+only lie in cells at most 4 cells away (:data:`_REACH_OFFSETS`).
+
+* Core points (>= min_samples neighbours, itself included): a cell whose 3 x 3 x 3 block holds
+  >= min_samples points has only core points; one whose reachable cells hold fewer has none
+  (bounded first by super-cells, then exactly); only the points left are counted with a
+  KD-tree (lengths only).
+* Clusters: core cells that are adjacent are connected (vectorised connected components);
+  components that come within reach of each other are joined when a KD-tree finds a pair of
+  their core points within eps.
+* Numbering and border points follow sklearn exactly: clusters are numbered in the order of
+  their lowest-index core point, and a non-core point within eps of core points joins the
+  lowest-numbered such cluster (the first whose expansion reaches it in sklearn).
+
+Neighbourhoods use ``distance <= eps``, as in sklearn.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+#: Label of points in no cluster (sklearn's convention).
+NOISE = -1
+#: The cell side eps / (2 sqrt(3)) is shrunk by this factor, so that rounding can never put
+#: two points more than eps apart into adjacent cells.
+_CELL_SHRINK = 1.0 - 1e-9
+#: Neighbours lie at most this many cells away (per axis) ...
+_REACH = 4
+#: Largest padded grid (cells) for which cell look-ups use a dense table (else binary search).
+_DENSE_MAX_CELLS = 4_000_000
+#: Exact reachable-cell counts are gathered for at most this many (cell, offset) pairs; past
+#: it the undecided points go straight to the KD-tree.
+_MAX_GATHER = 2_000_000
+
+
+def _offsets() -> tuple[np.ndarray, np.ndarray]:
+    r = np.arange(-_REACH, _REACH + 1)
+    off = np.stack(np.meshgrid(r, r, r, indexing='ij'), axis=-1).reshape(-1, 3)
+    adjacent = np.abs(off).max(axis=1) <= 1
+    # ... and only where the nearest points of the two cells are within eps = 2 sqrt(3) b
+    reach = (np.maximum(np.abs(off) - 1, 0) ** 2).sum(axis=1) <= 12
+    return off[adjacent], off[reach & ~adjacent]
+
+
+#: The 27 offsets of the 3 x 3 x 3 block (all pairs within eps) and the 466 further offsets
+#: whose cells can hold neighbours.
+_ADJ_OFFSETS, _REACH_OFFSETS = _offsets()
+
+
+def dbscan(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """Cluster labels of ``points`` ``(N, D)`` (D <= 3, metres): ``(N,)`` int64, 0..C-1 or
+    :data:`NOISE`; identical to ``sklearn.cluster.DBSCAN(eps, min_samples=min_samples)``."""
+    x = np.asarray(points, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] > 3:
+        raise ValueError(f'dbscan needs (N, D<=3) points, got shape {x.shape}')
+    if not eps > 0:
+        raise ValueError(f'dbscan needs eps > 0, got {eps}')
+    labels = np.full(len(x), NOISE, np.int64)
+    if len(x) == 0:
+        return labels
+    if x.shape[1] < 3:
+        x = np.pad(x, ((0, 0), (0, 3 - x.shape[1])))
+    grid = _Grid(x, eps / (2.0 * np.sqrt(3.0)) * _CELL_SHRINK)
+    core = _core_mask(grid, x, eps, min_samples)
+    if not core.any():
+        return labels
+    cell_label = _cluster_cells(grid, x, core, eps)
+    labels[core] = cell_label[grid.cell_of[core]]
+    _label_border_points(x, core, labels, eps)
+    return labels
+
+
+class _Grid:
+    """Points binned into cubic cells of side ``side``; cells are sorted integer keys."""
+
+    def __init__(self, x: np.ndarray, side: float) -> None:
+        self.ijk = np.floor((x - x.min(axis=0)) / side).astype(np.int64) + _REACH
+        self.dims = self.ijk.max(axis=0) + _REACH + 1
+        self.strides = np.array([self.dims[1] * self.dims[2], self.dims[2], 1], np.int64)
+        self.keys, self.cell_of, self.counts = np.unique(
+            self.ijk @ self.strides, return_inverse=True, return_counts=True)
+        self.cell_of = self.cell_of.reshape(-1)
+        size = int(np.prod(self.dims))
+        self.table = None
+        if size <= _DENSE_MAX_CELLS:
+            self.table = np.full(size, -1, np.int64)
+            self.table[self.keys] = np.arange(len(self.keys))
+
+    def neighbours(self, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """``(len(cells), len(offsets))`` index of the cell at each offset, -1 where empty."""
+        nk = self.keys[cells][:, None] + (offsets @ self.strides)[None, :]
+        if self.table is not None:
+            return self.table[nk]
+        idx = np.minimum(np.searchsorted(self.keys, nk), len(self.keys) - 1)
+        return np.where(self.keys[idx] == nk, idx, -1)
+
+    def block_counts(self, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """``(len(cells),)`` number of points in the cells at ``offsets`` around each cell."""
+        nb = self.neighbours(cells, offsets)
+        return np.where(nb >= 0, self.counts[np.maximum(nb, 0)], 0).sum(axis=1)
+
+    def super_block_counts(self, cells: np.ndarray) -> np.ndarray:
+        """Upper bound ``(len(cells),)`` of the points within reach of each cell, from
+        super-cells of ``2 R + 1`` cells a side (the reach overlaps at most 2 per axis)."""
+        w = 2 * _REACH + 1
+        cell_ijk = np.stack(np.unravel_index(self.keys[cells], tuple(self.dims)), axis=1)
+        sup = self.ijk // w
+        sdims = tuple(sup.max(axis=0) + 2)
+        skeys, scounts = np.unique(np.ravel_multi_index(sup.T, sdims), return_counts=True)
+        lo, hi = (cell_ijk - _REACH) // w, (cell_ijk + _REACH) // w
+        total = np.zeros(len(cells), np.int64)
+        for corner in np.ndindex(2, 2, 2):
+            pick = np.array(corner, bool)
+            valid = np.all(~pick | (hi != lo), axis=1)   # a repeated super-cell: count once
+            k = np.ravel_multi_index(np.where(pick, hi, lo).T, sdims)
+            i = np.minimum(np.searchsorted(skeys, k), len(skeys) - 1)
+            total += np.where(valid & (skeys[i] == k), scounts[i], 0)
+        return total
+
+
+def _core_mask(grid: _Grid, x: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """``(N,)`` bool: at least min_samples points (itself included) within eps."""
+    all_cells = np.arange(len(grid.keys))
+    sure = grid.block_counts(all_cells, _ADJ_OFFSETS) >= min_samples
+    cells = all_cells[~sure]
+    cells = cells[grid.super_block_counts(cells) >= min_samples]
+    if 0 < len(cells) and len(cells) * len(_REACH_OFFSETS) <= _MAX_GATHER:
+        reach = grid.block_counts(cells, _ADJ_OFFSETS) \
+            + grid.block_counts(cells, _REACH_OFFSETS)
+        cells = cells[reach >= min_samples]
+    core = sure[grid.cell_of]
+    if len(cells):
+        undecided = np.zeros(len(grid.keys), bool)
+        undecided[cells] = True
+        idx = np.flatnonzero(undecided[grid.cell_of])
+        counts = cKDTree(x).query_ball_point(x[idx], eps, return_length=True)
+        core[idx] = np.asarray(counts) >= min_samples
+    return core
+
+
+def _cluster_cells(grid: _Grid, x: np.ndarray, core: np.ndarray, eps: float) -> np.ndarray:
+    """``(M,)`` cluster number of every cell holding core points (sklearn's numbering), -1
+    elsewhere."""
+    m = len(grid.keys)
+    cells = np.unique(grid.cell_of[core])
+    is_core_cell = np.zeros(m, bool)
+    is_core_cell[cells] = True
+    # adjacent core cells are always connected
+    nb = grid.neighbours(cells, _ADJ_OFFSETS)
+    rows = np.broadcast_to(cells[:, None], nb.shape)
+    keep = (nb >= 0) & is_core_cell[np.maximum(nb, 0)]
+    graph = coo_matrix((np.ones(keep.sum(), np.int8), (rows[keep], nb[keep])), shape=(m, m))
+    _, comp = connected_components(graph, directed=False)
+    comp = _join_components_within_reach(grid, x, core, cells, is_core_cell, comp, eps)
+    # a cluster's number: rank of its lowest core-point index
+    core_idx = np.flatnonzero(core)
+    first = np.full(m, np.iinfo(np.int64).max)
+    np.minimum.at(first, comp[grid.cell_of[core_idx]], core_idx)
+    used = np.unique(comp[cells])
+    rank = np.full(m, NOISE, np.int64)
+    rank[used[np.argsort(first[used])]] = np.arange(len(used))
+    cell_label = np.full(m, NOISE, np.int64)
+    cell_label[cells] = rank[comp[cells]]
+    return cell_label
+
+
+def _join_components_within_reach(grid: _Grid, x: np.ndarray, core: np.ndarray,
+                                  cells: np.ndarray, is_core_cell: np.ndarray,
+                                  comp: np.ndarray, eps: float) -> np.ndarray:
+    """Merge components ``comp`` (per cell) that have core points within eps of each other."""
+    if len(np.unique(comp[cells])) == 1:
+        return comp
+    nb = grid.neighbours(cells, _REACH_OFFSETS)
+    ci = np.broadcast_to(comp[cells][:, None], nb.shape)
+    cj = comp[np.maximum(nb, 0)]
+    keep = (nb >= 0) & is_core_cell[np.maximum(nb, 0)] & (ci < cj)
+    if not keep.any():
+        return comp
+    pairs = np.unique(np.stack([ci[keep], cj[keep]], axis=1), axis=0)
+    core_comp = np.where(core, comp[grid.cell_of], -1)
+    parent = np.arange(comp.max() + 1)
+
+    def find(c: int) -> int:
+        while parent[c] != c:
+            parent[c] = parent[parent[c]]
+            c = parent[c]
+        return int(c)
+
+    trees: dict[int, cKDTree] = {}
+    for a, b in pairs.tolist():
+        ra, rb = find(a), find(b)
+        if ra == rb:
+            continue
+        if b not in trees:
+            trees[b] = cKDTree(x[core_comp == b])
+        dist, _ = trees[b].query(x[core_comp == a], k=1,
+                                 distance_upper_bound=eps * (1.0 + 1e-12))
+        if np.any(dist <= eps):
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([find(c) for c in range(len(parent))])
+    return roots[comp]
+
+
+def _label_border_points(x: np.ndarray, core: np.ndarray, labels: np.ndarray,
+                         eps: float) -> None:
+    """Give each non-core point within eps of a core point the lowest such cluster number."""
+    todo = np.flatnonzero(~core)
+    for c in range(int(labels.max()) + 1):
+        if len(todo) == 0:
+            return
+        members = x[core & (labels == c)]
+        dist, _ = cKDTree(members).query(x[todo], k=1,
+                                         distance_upper_bound=eps * (1.0 + 1e-12))
+        hit = dist <= eps
+        labels[todo[hit]] = c
+        todo = todo[~hit]

@@ -1,0 +1,93 @@
+"""Motion model: odometry delta plus zero-mean Gaussian noise (paper Sec. III-E).
+
+The paper: "we approximate motion by taking the ... translation and rotation between two
+evaluation steps and add zero-mean Gaussian noise. The standard deviation of this noise is
+derived from the change in pose ... together with the elapsed time". The law is silent; the
+one used here (``MotionConfig``), for a delta of translation ``|dt|`` (m) and rotation angle
+``|dr|`` (rad) over ``dt_s`` seconds:
+
+* ``sigma_t = trans_per_m * |dt| + trans_per_s * dt_s`` on x and y (body frame of the delta),
+  ``z_factor * sigma_t`` on z;
+* ``sigma_r = rot_per_rad * |dr| + rot_per_s * dt_s`` on yaw, ``rp_factor * sigma_r`` on roll
+  and pitch (a small rotation vector composed on the right of the delta).
+
+Each particle gets its own noisy copy of the delta: ``particle <- particle * (delta * noise)``.
+The quaternion algebra is written out in numpy (``quat_multiply``, ``quat_rotate``): for
+N = 1000 it is ~20x faster than building scipy ``Rotation`` objects, and the filter step has a
+2 ms budget.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import MotionConfig
+from mesh_mcl_ros.errors import InputError
+
+
+def motion_sigmas(delta: np.ndarray, dt_s: float, cfg: MotionConfig) -> np.ndarray:
+    """Noise std-devs ``(6,)`` ``[x, y, z (m), roll, pitch, yaw (rad)]`` for one delta
+    ``(7,)`` (body-frame relative pose) taken over ``dt_s`` seconds."""
+    delta = np.asarray(delta, float)
+    trans = float(np.linalg.norm(delta[:3]))
+    rot = float(geometry.rotation(delta).magnitude())
+    dt_s = max(float(dt_s), 0.0)
+    sigma_t = cfg.trans_per_m * trans + cfg.trans_per_s * dt_s
+    sigma_r = cfg.rot_per_rad * rot + cfg.rot_per_s * dt_s
+    return np.array([sigma_t, sigma_t, cfg.z_factor * sigma_t,
+                     cfg.rp_factor * sigma_r, cfg.rp_factor * sigma_r, sigma_r])
+
+
+def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: MotionConfig,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Move particles ``(N, 7)`` (map-frame poses) by the odometry ``delta`` ``(7,)`` with
+    per-particle noise (module docstring) -> new ``(N, 7)`` poses."""
+    delta = np.asarray(delta, float).reshape(-1)
+    if delta.shape != (7,) or not np.all(np.isfinite(delta)):
+        raise InputError(f'odometry delta must be a finite (7,) pose [x y z qx qy qz qw], '
+                         f'got shape {delta.shape}')
+    if not np.isfinite(dt_s) or dt_s < 0:
+        raise InputError(f'elapsed time dt_s must be finite and >= 0, got {dt_s}')
+    particles = np.asarray(particles, float)
+    n = len(particles)
+    sigma = motion_sigmas(delta, dt_s, cfg)
+    noise = rng.standard_normal((n, 6)) * sigma
+    # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
+    q_noisy = quat_multiply(delta[3:7], quat_from_rotvec(noise[:, 3:]))
+    t_noisy = delta[:3] + noise[:, :3]
+    q = particles[:, 3:7]
+    out = np.empty_like(particles)
+    out[:, :3] = particles[:, :3] + quat_rotate(q, t_noisy)
+    q_new = quat_multiply(q, q_noisy)
+    out[:, 3:7] = q_new / np.linalg.norm(q_new, axis=1, keepdims=True)
+    return out
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of xyzw quaternions ``(..., 4)`` (broadcasting)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, float), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` ``(..., 3)`` by unit xyzw quaternions ``q`` ``(..., 4)``."""
+    q = np.asarray(q, float)
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_from_rotvec(rv: np.ndarray) -> np.ndarray:
+    """Unit xyzw quaternions ``(N, 4)`` from rotation vectors ``(N, 3)`` (radians)."""
+    rv = np.asarray(rv, float)
+    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(half) / angle, with its limit 1/2 - angle^2 / 48 near zero
+    small = angle < 1e-6
+    scale = np.where(small, 0.5 - angle ** 2 / 48.0,
+                     np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate([rv * scale, np.cos(half)], axis=-1)

@@ -1,0 +1,146 @@
+"""Monte Carlo localization with a learned observation model (paper Sec. III-E).
+
+One :meth:`ParticleFilter.step` per scan reads like the algorithm::
+
+    predict(delta, dt)   # motion model: odometry delta + Gaussian noise
+    update(mog)          # weigh: w(r) = (1 - kappa)/N + kappa p_mog(r)
+    resample()           # systematic resampling
+    inject(mog)          # K particle positions <- MoG means
+    estimate()           # DBSCAN: centroid of the largest cluster
+
+With no observation (``mog=None``) only the motion model runs.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import FilterConfig, MotionConfig
+from mesh_mcl_ros.errors import ConfigError, InputError
+from mesh_mcl_ros.filter.estimate import Estimate, estimate_pose
+from mesh_mcl_ros.filter.injection import inject_means
+from mesh_mcl_ros.filter.motion import apply_motion
+from mesh_mcl_ros.filter.resampling import systematic_resample
+from mesh_mcl_ros.filter.weighting import (effective_sample_size, kappa_for,
+                                           log_observation_weights, normalize_log_weights)
+
+if TYPE_CHECKING:
+    from mesh_mcl_ros.model.mog import MoG
+
+#: ``init_sampler(n, rng) -> (n, 7)`` valid sensor poses (``mesh.PoseSampler.sample``).
+InitSampler = Callable[[int, np.random.Generator], np.ndarray]
+
+
+class ParticleFilter:
+    """N 6-DoF particles ``[x, y, z, qx, qy, qz, qw]`` (map frame) and their weights.
+
+    Attributes:
+        particles: ``(N, 7)`` poses; weights: ``(N,)`` summing to 1;
+        n_eff: effective sample size of the last observation update (N before any).
+    """
+
+    def __init__(self, cfg: FilterConfig, motion: MotionConfig, init_sampler: InitSampler,
+                 rng: np.random.Generator) -> None:
+        if cfg.num_particles < 1:
+            raise ConfigError(f'filter.num_particles must be >= 1, got {cfg.num_particles}')
+        if not 0.0 <= cfg.kappa_s2r <= 1.0:
+            raise ConfigError(f'filter.kappa_s2r must lie in [0, 1], got {cfg.kappa_s2r}')
+        self.cfg = cfg
+        self.motion = motion
+        self.init_sampler = init_sampler
+        self.rng = rng
+        self.initialize()
+
+    @property
+    def num_particles(self) -> int:
+        return self.cfg.num_particles
+
+    # ------------------------------------------------------------------ (re-)initialisation
+    def initialize(self) -> None:
+        """Global (re-)initialisation: N poses from ``init_sampler``, uniform weights."""
+        n = self.num_particles
+        poses = np.asarray(self.init_sampler(n, self.rng), float)
+        if poses.shape != (n, 7) or not np.all(np.isfinite(poses)):
+            raise InputError(f'init_sampler must return ({n}, 7) finite poses, '
+                             f'got shape {poses.shape}')
+        self._reset(poses)
+
+    def set_pose(self, pose: np.ndarray, covariance: np.ndarray | None = None) -> None:
+        """Initialise around a pose given by the user (e.g. RViz "2D Pose Estimate").
+
+        pose: ``(7,)`` map frame. covariance: ``(6, 6)`` over (x, y, z, roll, pitch, yaw) in
+        m^2 / rad^2 (ROS PoseWithCovariance order); None: the ``filter.init_sigma_*`` std-devs.
+        Positions get ``N(0, cov[:3, :3])``; orientations a body-frame rotation vector
+        ``N(0, cov[3:, 3:])`` (roll, pitch, yaw: small-angle).
+        """
+        pose = np.asarray(pose, float).reshape(-1)
+        if pose.shape != (7,) or not np.all(np.isfinite(pose)):
+            raise InputError(f'set_pose needs a finite (7,) pose, got shape {pose.shape}')
+        if covariance is None:
+            c = self.cfg
+            rp = np.deg2rad(c.init_sigma_roll_pitch_deg)
+            covariance = np.diag(np.square([c.init_sigma_xy_m, c.init_sigma_xy_m,
+                                            c.init_sigma_z_m, rp, rp,
+                                            np.deg2rad(c.init_sigma_yaw_deg)]))
+        covariance = np.asarray(covariance, float)
+        if covariance.shape != (6, 6) or not np.all(np.isfinite(covariance)):
+            raise InputError(f'set_pose covariance must be finite (6, 6), got shape '
+                             f'{covariance.shape}')
+        n = self.num_particles
+        # symmetric PSD part only (a user's matrix may be slightly indefinite)
+        sym = 0.5 * (covariance + covariance.T)
+        vals, vecs = np.linalg.eigh(sym)
+        draws = self.rng.standard_normal((n, 6)) * np.sqrt(np.clip(vals, 0.0, None)) @ vecs.T
+        rot = geometry.rotation(pose) * Rotation.from_rotvec(draws[:, 3:])
+        self._reset(geometry.make_pose(pose[:3] + draws[:, :3], rot.as_quat()))
+
+    def _reset(self, poses: np.ndarray) -> None:
+        self.particles = poses
+        self.weights = np.full(len(poses), 1.0 / len(poses))
+        self.n_eff = float(len(poses))
+
+    # ------------------------------------------------------------------ the MCL step
+    def step(self, delta: np.ndarray, dt_s: float, mog: MoG | None) -> Estimate:
+        """One filter step for odometry ``delta`` ``(7,)`` (body-frame relative pose since the
+        last step) over ``dt_s`` seconds and the observation ``mog`` (None: motion only)."""
+        self.predict(delta, dt_s)
+        if mog is not None:
+            self.update(mog)
+            self.resample()
+            self.inject(mog)
+        return self.estimate()
+
+    def predict(self, delta: np.ndarray, dt_s: float) -> None:
+        """Motion model (``filter.motion``)."""
+        self.particles = apply_motion(self.particles, delta, dt_s, self.motion, self.rng)
+
+    def update(self, mog: MoG) -> None:
+        """Multiply the weights by ``w(r)`` (paper Eq. 4) and normalise, in log space."""
+        log_p = mog.log_likelihood(self.particles[:, :3])
+        kappa = kappa_for(mog, self.cfg)
+        with np.errstate(divide='ignore'):
+            log_prior = np.log(self.weights)
+        log_w = log_prior + log_observation_weights(log_p, kappa, self.num_particles)
+        self.weights = normalize_log_weights(log_w)
+        self.n_eff = effective_sample_size(self.weights)
+
+    def resample(self) -> None:
+        """Systematic resampling; weights become uniform."""
+        idx = systematic_resample(self.weights, self.rng)
+        self.particles = self.particles[idx]
+        self.weights = np.full(len(idx), 1.0 / len(idx))
+
+    def inject(self, mog: MoG) -> np.ndarray:
+        """Replace the positions of ``filter.inject_k`` random particles by the MoG means
+        (highest weight first); returns their indices."""
+        order = np.argsort(-np.asarray(mog.weights, float), kind='stable')
+        return inject_means(self.particles, np.asarray(mog.means)[order], self.cfg.inject_k,
+                            self.rng)
+
+    def estimate(self) -> Estimate:
+        """DBSCAN estimate of the current particle set (``filter.estimate``)."""
+        return estimate_pose(self.particles, self.cfg, self.n_eff)
