@@ -36,6 +36,10 @@ class SensorConfig:
     #: Ray directions per simulated scan are subsampled to this many columns for training speed
     #: (0 keeps the sensor's full horizontal resolution). Paper: silent.
     sim_azimuth_steps: int = 360
+    #: Ouster OS0-128 only: columns per revolution (512, 1024 or 2048 at 10 Hz).
+    ouster_columns: int = 1024
+    #: Custom pattern only: revolutions per second.
+    custom_rate_hz: float = 10.0
 
 
 @dataclass
@@ -70,12 +74,24 @@ class FloorConfig:
     #: ceiling heights).
     min_clearance_m: float = 2.0
     max_clearance_m: float = 10.0
+    #: Also require the hit face to point up (normal z >= cos(max_slope_deg)) and the space
+    #: above it to be outside every solid (mesh_mcl_ros.mesh.floors). Paper: silent; the 2-10 m
+    #: rule alone accepts the slab under IFC walls and stair steps. Needs outward normals.
+    check_normals: bool = True
+    #: Steepest standable surface when check_normals is on (a 35 deg sloped stair passes).
+    max_slope_deg: float = 60.0
+    #: Storey heights (Building.floor_heights): floor z histogram bin, and the share of all
+    #: floor points a storey must hold (stairs and ramps spread thinly and are left out).
+    storey_bin_m: float = 0.2
+    storey_min_fraction: float = 0.05
 
 
 @dataclass
 class VolumeConfig:
     """Navigable volume V, the uniform fallback likelihood 1/V (paper Sec. III-C)."""
 
+    #: A voxel is navigable when its centre lies in the free space between a floor point and
+    #: the surface above it (mesh_mcl_ros.mesh.volume).
     voxel_m: float = 1.0
 
 
@@ -91,6 +107,8 @@ class PoseConfig:
     height_max_m: float = 1.8
     #: Small random roll / pitch, degrees (std-dev); yaw is uniform.
     roll_pitch_sigma_deg: float = 3.0
+    #: The sensor stays at least this far below the surface above its floor point, metres.
+    ceiling_margin_m: float = 0.1
 
 
 @dataclass

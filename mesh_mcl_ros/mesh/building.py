@@ -1,0 +1,86 @@
+"""One bundle of everything the layers below need about a building."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from mesh_mcl_ros.config import Config, FloorConfig
+from mesh_mcl_ros.mesh.floors import find_floors
+from mesh_mcl_ros.mesh.loading import load_mesh
+from mesh_mcl_ros.mesh.poses import PoseSampler
+from mesh_mcl_ros.mesh.scene import MeshMap
+from mesh_mcl_ros.mesh.volume import navigable_volume
+
+log = logging.getLogger(__name__)
+
+
+class Building:
+    """Map, floor points, navigable volume V and the pose sampler of one building.
+
+    Attributes:
+        mesh_map: the ray-casting map.
+        floor_points: ``(M, 3)`` float64 metres.
+        clearance: ``(M,)`` float64 free height above each floor point, metres.
+        volume_m3: V, metres^3 (uniform fallback likelihood 1/V).
+        sampler: draws sensor poses ``(n, 7)``.
+    """
+
+    def __init__(self, mesh_map: MeshMap, floor_points: np.ndarray, clearance: np.ndarray,
+                 volume_m3: float, sampler: PoseSampler, floor_cfg: FloorConfig) -> None:
+        self.mesh_map = mesh_map
+        self.floor_points = floor_points
+        self.clearance = clearance
+        self.volume_m3 = volume_m3
+        self.sampler = sampler
+        self._floor_cfg = floor_cfg
+
+    @classmethod
+    def from_mesh(cls, mesh: trimesh.Trimesh, cfg: Config) -> Building:
+        """Build the map and extract floors, V and the sampler (seconds for a large site).
+
+        Raises:
+            MeshLoadError: for an empty / millimetre mesh; NoFloorError when no floor exists.
+        """
+        mesh_map = MeshMap.from_trimesh(mesh)
+        points, clearance = find_floors(mesh_map, cfg.floors)
+        volume = navigable_volume(mesh_map, points, cfg.volume, clearance=clearance,
+                                  grid_spacing_m=cfg.floors.grid_spacing_m)
+        sampler = PoseSampler(points, cfg.poses, clearance=clearance)
+        log.info('building %s: %d floor points, V = %.0f m^3', mesh_map.fingerprint[:12],
+                 len(points), volume)
+        return cls(mesh_map, points, clearance, volume, sampler, cfg.floors)
+
+    @classmethod
+    def from_file(cls, path: str | Path, cfg: Config) -> Building:
+        """:func:`load_mesh` then :meth:`from_mesh`."""
+        return cls.from_mesh(load_mesh(path), cfg)
+
+    def floor_heights(self) -> np.ndarray:
+        """z of the distinct storeys, ascending, metres.
+
+        The floor z values are binned at ``floors.storey_bin_m``; bins holding at least
+        ``floors.storey_min_fraction`` of all floor points are storeys (stairs and ramps spread
+        over many bins and drop out); adjacent kept bins merge; each storey's z is the mean of
+        its points.
+        """
+        return storey_heights(self.floor_points[:, 2], self._floor_cfg.storey_bin_m,
+                              self._floor_cfg.storey_min_fraction)
+
+
+def storey_heights(z: np.ndarray, bin_m: float, min_fraction: float) -> np.ndarray:
+    """Distinct storey heights ``(S,)`` from floor-point heights ``z (M,)`` (see
+    :meth:`Building.floor_heights`)."""
+    z = np.asarray(z, dtype=np.float64)
+    if len(z) == 0:
+        return np.empty(0)
+    idx = np.floor((z - z.min()) / bin_m).astype(np.int64)
+    counts = np.bincount(idx)
+    kept = np.flatnonzero(counts >= min_fraction * len(z))
+    if len(kept) == 0:
+        return np.empty(0)
+    groups = np.split(kept, np.flatnonzero(np.diff(kept) > 1) + 1)
+    return np.array([z[np.isin(idx, g)].mean() for g in groups])

@@ -1,0 +1,142 @@
+"""mesh.loading and mesh.scene: formats, clear errors, IFC, the ray-casting map."""
+
+import hashlib
+import time
+import zipfile
+
+import numpy as np
+import pytest
+import trimesh
+
+from mesh_mcl_ros.errors import MeshLoadError
+from mesh_mcl_ros.mesh import load_mesh, MeshMap
+from mesh_mcl_ros.mesh.loading import _unzip_ifc
+
+FZK = 'buildings/kit_fzk_haus/AC20-FZK-Haus.ifc'
+
+
+def box(lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return trimesh.creation.box(extents=hi - lo).apply_translation((lo + hi) / 2)
+
+
+@pytest.mark.parametrize('ext', ['ply', 'obj', 'stl', 'off', 'glb'])
+def test_formats_round_trip(tmp_path, ext):
+    mesh = box((1, 2, 0), (5, 4, 3))
+    path = tmp_path / f'b.{ext}'
+    mesh.export(path)
+    loaded = load_mesh(path)
+    np.testing.assert_allclose(loaded.bounds, [[1, 2, 0], [5, 4, 3]], atol=1e-5)
+    assert len(loaded.faces) == 12
+
+
+def test_glb_scene_is_concatenated(tmp_path):
+    scene = trimesh.Scene([box((0, 0, 0), (1, 1, 1)), box((4, 0, 0), (5, 1, 3))])
+    path = tmp_path / 's.glb'
+    scene.export(path)
+    loaded = load_mesh(path)
+    assert len(loaded.faces) == 24
+    np.testing.assert_allclose(loaded.bounds, [[0, 0, 0], [5, 1, 3]], atol=1e-5)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(MeshLoadError, match='does not exist'):
+        load_mesh(tmp_path / 'nope.ply')
+
+
+def test_text_file_named_ply(tmp_path):
+    path = tmp_path / 'notes.ply'
+    path.write_text('this is not a mesh\njust text\n')
+    with pytest.raises(MeshLoadError, match='notes.ply'):
+        load_mesh(path)
+
+
+def test_unsupported_extension(tmp_path):
+    path = tmp_path / 'cloud.xyz'
+    path.write_text('0 0 0\n')
+    with pytest.raises(MeshLoadError, match='unsupported mesh format'):
+        load_mesh(path)
+
+
+def test_empty_mesh(tmp_path):
+    path = tmp_path / 'empty.ply'
+    path.write_text('ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n'
+                    'property float y\nproperty float z\nelement face 0\n'
+                    'property list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n')
+    with pytest.raises(MeshLoadError, match='no triangles'):
+        load_mesh(path)
+    with pytest.raises(MeshLoadError, match='no triangles'):
+        MeshMap.from_trimesh(trimesh.Trimesh())
+
+
+def test_millimetre_mesh(tmp_path):
+    mm = box((0, 0, 0), (12000, 8000, 2700))  # a room in millimetres
+    with pytest.raises(MeshLoadError, match='scale the mesh by 0.001'):
+        MeshMap.from_trimesh(mm)
+    path = tmp_path / 'mm.stl'
+    mm.export(path)
+    with pytest.raises(MeshLoadError, match='millimetres'):
+        load_mesh(path)
+    tall = box((0, 0, 0), (900, 900, 2700))  # storey-height units, small footprint
+    with pytest.raises(MeshLoadError, match='millimetres'):
+        MeshMap.from_trimesh(tall)
+
+
+def test_fingerprint_and_bounds():
+    mesh = box((0, 0, 0), (2, 3, 4))
+    a, b = MeshMap.from_trimesh(mesh), MeshMap.from_trimesh(mesh.copy())
+    expected = hashlib.sha256(np.asarray(mesh.vertices, np.float64).tobytes()
+                              + np.asarray(mesh.faces, np.int64).tobytes()).hexdigest()
+    assert a.fingerprint == b.fingerprint == expected
+    moved = mesh.copy()
+    moved.vertices[0, 0] += 1e-6
+    assert MeshMap.from_trimesh(moved).fingerprint != a.fingerprint
+    np.testing.assert_allclose(a.bounds, [[0, 0, 0], [2, 3, 4]])
+    back = a.to_trimesh()
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+
+
+def test_cast_distances_and_misses():
+    m = MeshMap.from_trimesh(box((0, 0, 0), (10, 8, 3)))
+    origins = np.array([[3.0, 2.0, 1.0]] * 5)
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1]], float)
+    np.testing.assert_allclose(m.cast(origins, dirs), [7, 3, 6, 2, 1], atol=1e-5)
+    outside = m.cast(np.array([[20.0, 0, 0]]), np.array([[1.0, 0, 0]]))
+    assert np.isinf(outside).all()
+
+
+def test_cast_keeps_precision_far_from_origin():
+    """Georeferenced coordinates (10^6 m) would lose centimetres in plain float32."""
+    shift = np.array([2_600_123.4, 1_200_456.7, 431.2])
+    m = MeshMap.from_trimesh(box((0, 0, 0), (10, 8, 3)).apply_translation(shift))
+    d = m.cast(np.array([[3.0, 2.0, 1.0]]) + shift, np.array([[1.0, 0.0, 0.0]]))
+    assert abs(d[0] - 7.0) < 1e-3
+
+
+def test_ifczip_unzips(shared_data, tmp_path):
+    src = shared_data / FZK
+    archive = tmp_path / 'haus.ifczip'
+    with zipfile.ZipFile(archive, 'w') as zf:
+        zf.write(src, 'inner/AC20-FZK-Haus.ifc')
+    out = _unzip_ifc(archive, tmp_path)
+    assert out.read_bytes() == src.read_bytes()
+    bad = tmp_path / 'bad.ifczip'
+    bad.write_text('not a zip')
+    with pytest.raises(MeshLoadError, match='ifczip'):
+        load_mesh(bad)
+
+
+def test_ifc_fzk_haus(shared_data):
+    from mesh_mcl_ros.config import Config
+    from mesh_mcl_ros.mesh import Building
+    t0 = time.perf_counter()
+    mesh = load_mesh(shared_data / FZK)
+    print(f'FZK-Haus IFC load: {time.perf_counter() - t0:.1f} s, {len(mesh.faces)} faces')
+    assert 15_000 < len(mesh.faces) < 30_000
+    ext = mesh.extents
+    assert 12 < ext[0] < 20 and 10 < ext[1] < 18 and 6 < ext[2] < 9  # house + site, metres
+    b = Building.from_mesh(mesh, Config())
+    heights = b.floor_heights()
+    assert len(heights) == 2
+    np.testing.assert_allclose(heights, [0.0, 2.7], atol=0.05)
+    assert 300 < b.volume_m3 < 1000  # 2 storeys of about 12 m x 10 m
