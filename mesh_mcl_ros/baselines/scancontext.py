@@ -1,0 +1,223 @@
+"""ScanContext place recognition baseline (paper Sec. IV-B; Kim & Kim, IROS 2018).
+
+Faithful to the reference implementation (gisbi-kim/scancontext ``Scancontext.cpp``, the code
+behind the diffusion paper's ``scancontext-pybind``):
+
+* descriptor: ``rings x sectors`` polar bins of the points in the sensor frame (ring by the
+  horizontal range up to ``max_radius_m``, sector by the azimuth in [0, 360) degrees, both with
+  the original's ``ceil`` binning); a bin holds the maximum of ``z + lidar_height_m`` of its
+  points (the original adds ``LIDAR_HEIGHT = 2 m`` so that occupied bins are > 0), an empty
+  bin 0; points beyond ``max_radius_m`` are skipped;
+* retrieval: the ring key (row means, rotation invariant) of the query finds
+  ``candidates`` (10) database entries with a KD-tree (scipy ``cKDTree``; the original:
+  nanoflann), then the column-shift cosine distance ranks them:
+  ``D(q, c) = min_s 1 - mean_j cos(q_j, c_{j - s})`` over the sector columns ``j`` where both
+  columns are non-empty ("don't count this sector pair" when either has zero norm, as in
+  ``distDirectSC``). All ``sectors`` shifts are searched (the IROS 2018 paper's Eq. 6; the
+  library's sector-key pre-alignment only narrows the search to 10 % of them, which can only
+  miss the minimum). A pair with no comparable column never matches (distance ``inf``; the
+  original divides 0 by 0);
+* output (paper): "for the MCL evaluation, the top K = 5 matches are ... reformulated as a MoG,
+  where the selected poses define the means, the standard deviations are fixed to 0.5, and the
+  mixture weights are uniform"; for place recognition "only the single best-matching pose is
+  used": :meth:`ScanContextBaseline.best_position` (uniform weights leave ``map_estimate`` to
+  pick the densest of the 5, not the best match).
+
+Deviations from the outdoor defaults: ``max_radius_m`` = 20 m (the preprocessing range; the
+original's 80 m would leave 3/4 of the rings empty indoors). Everything is an ``eval.*`` field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from mesh_mcl_ros.config import EvalConfig, PreprocessConfig
+from mesh_mcl_ros.errors import ConfigError, InputError
+from mesh_mcl_ros.model.mog import MoG
+
+#: Scans simulated per ray-casting call while the database is built.
+DB_BATCH = 32
+
+
+@dataclass(frozen=True)
+class ScanContextParams:
+    """Descriptor and retrieval settings (``eval.scancontext_*``, ``eval.baseline_*``)."""
+
+    rings: int = 20
+    sectors: int = 60
+    max_radius_m: float = 20.0
+    lidar_height_m: float = 2.0
+    candidates: int = 10
+    top_k: int = 5
+    sigma_m: float = 0.5
+
+    @classmethod
+    def from_config(cls, cfg: EvalConfig) -> ScanContextParams:
+        params = cls(cfg.scancontext_rings, cfg.scancontext_sectors,
+                     cfg.scancontext_max_radius_m, cfg.scancontext_lidar_height_m,
+                     cfg.scancontext_candidates, cfg.baseline_top_k, cfg.baseline_sigma_m)
+        if min(params.rings, params.sectors, params.candidates, params.top_k) < 1 \
+                or params.max_radius_m <= 0 or params.sigma_m <= 0:
+            raise ConfigError('eval.scancontext_rings/sectors/candidates and '
+                              'eval.baseline_top_k must be >= 1, the radius and '
+                              'eval.baseline_sigma_m > 0')
+        return params
+
+
+def scan_context(points: np.ndarray, params: ScanContextParams = ScanContextParams()
+                 ) -> np.ndarray:
+    """Descriptor ``(rings, sectors)`` float64 of a scan ``(P, 3)`` (sensor frame, metres).
+
+    Bin ``[i, j]`` (0-based) holds points with ``ceil(r / max_r * rings) = i + 1`` and
+    ``ceil(theta / 360 * sectors) = j + 1`` (both clamped to at least 1; theta = azimuth in
+    degrees, [0, 360)), value ``max(z) + lidar_height``; empty bins are 0.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f'ScanContext needs (P, 3) points, got shape {p.shape}')
+    r = np.hypot(p[:, 0], p[:, 1])
+    keep = (r <= params.max_radius_m) & np.all(np.isfinite(p), axis=1)
+    p, r = p[keep], r[keep]
+    theta = np.degrees(np.arctan2(p[:, 1], p[:, 0])) % 360.0
+    ring = np.clip(np.ceil(r / params.max_radius_m * params.rings), 1, params.rings) - 1
+    sector = np.clip(np.ceil(theta / 360.0 * params.sectors), 1, params.sectors) - 1
+    flat = (ring * params.sectors + sector).astype(np.int64)
+    desc = np.full(params.rings * params.sectors, -np.inf)
+    np.maximum.at(desc, flat, p[:, 2] + params.lidar_height_m)
+    desc[np.isneginf(desc)] = 0.0
+    return desc.reshape(params.rings, params.sectors)
+
+
+def ring_key(desc: np.ndarray) -> np.ndarray:
+    """``(..., rings)`` mean of every ring (the rotation-invariant retrieval key)."""
+    return np.asarray(desc, float).mean(axis=-1)
+
+
+def shift_distances(query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Cosine distance ``(C, sectors)`` of the query ``(R, S)`` to every candidate
+    ``(C, R, S)`` circularly shifted by ``s`` columns (``np.roll(c, s, axis=1)``, the original's
+    ``circshift``), for all ``s``; ``inf`` where no column pair is comparable."""
+    q = np.asarray(query, float)
+    c = np.asarray(candidates, float).reshape(-1, *q.shape)
+    n_sec = q.shape[1]
+    # col_of[s, j] = the candidate column that lands on query column j after shifting by s
+    col_of = (np.arange(n_sec)[None, :] - np.arange(n_sec)[:, None]) % n_sec
+    dots = np.einsum('rj,crk->cjk', q, c)                       # (C, S_query, S_cand)
+    dots = dots[:, np.arange(n_sec)[None, :], col_of]           # (C, shift, column)
+    qn = np.linalg.norm(q, axis=0)                              # (S,)
+    cn = np.linalg.norm(c, axis=1)[:, col_of]                   # (C, shift, column)
+    valid = (qn[None, None, :] > 0) & (cn > 0)
+    cos = np.where(valid, dots / np.where(valid, qn[None, None, :] * cn, 1.0), 0.0)
+    n_valid = valid.sum(axis=2)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        dist = 1.0 - cos.sum(axis=2) / n_valid
+    return np.where(n_valid > 0, dist, np.inf)
+
+
+def scan_context_distance(query: np.ndarray, candidate: np.ndarray) -> tuple[float, int]:
+    """``(D, shift)``: the minimum column-shift cosine distance and the shift (columns; the
+    relative yaw is ``shift * 360 / sectors`` degrees) at which it occurs."""
+    d = shift_distances(query, candidate[None])[0]
+    s = int(np.argmin(d))
+    return float(d[s]), s
+
+
+@dataclass
+class ScanContextMatch:
+    """Database matches of one query, best first: ``indices`` ``(k,)``, cosine
+    ``distances`` ``(k,)``, column ``shifts`` ``(k,)``, sensor ``positions`` ``(k, 3)``."""
+
+    indices: np.ndarray
+    distances: np.ndarray
+    shifts: np.ndarray
+    positions: np.ndarray
+
+
+class ScanContextBaseline:
+    """ScanContext retrieval over a database of simulated scans.
+
+    Args:
+        positions: ``(D, 3)`` sensor positions of the database scans, map frame, metres.
+        descriptors: ``(D, rings, sectors)`` their descriptors (:func:`scan_context`).
+        params: descriptor and retrieval settings.
+    """
+
+    def __init__(self, positions: np.ndarray, descriptors: np.ndarray,
+                 params: ScanContextParams = ScanContextParams()) -> None:
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        descriptors = np.asarray(descriptors, float)
+        if len(positions) == 0 or descriptors.shape != (len(positions), params.rings,
+                                                        params.sectors):
+            raise InputError(f'ScanContext database needs D > 0 positions (D, 3) and '
+                             f'descriptors (D, {params.rings}, {params.sectors}); got '
+                             f'{positions.shape} and {descriptors.shape}')
+        self.positions = positions
+        self.descriptors = descriptors
+        self.params = params
+        self._tree = cKDTree(ring_key(descriptors))
+        self._last: tuple[bytes, ScanContextMatch] | None = None
+
+    @classmethod
+    def from_scans(cls, poses: np.ndarray, scans: list[np.ndarray] | np.ndarray,
+                   params: ScanContextParams = ScanContextParams()) -> ScanContextBaseline:
+        """Database from sensor poses ``(D, 7)`` and their scans (each ``(P, 3)``)."""
+        desc = np.stack([scan_context(s, params) for s in scans])
+        return cls(np.asarray(poses, float)[:, :3], desc, params)
+
+    @classmethod
+    def build(cls, sampler, simulator, pre: PreprocessConfig, cfg: EvalConfig,
+              rng: np.random.Generator, progress: bool = True) -> ScanContextBaseline:
+        """Simulate ``eval.scancontext_db_size`` scans at poses from ``sampler``
+        (``mesh.PoseSampler``) with ``simulator`` (``lidar.LidarSimulator``), preprocessed
+        like the queries (``pre``), and index them (paper: 1000 simulated scans)."""
+        params = ScanContextParams.from_config(cfg)
+        n = cfg.scancontext_db_size
+        if n < 1:
+            raise ConfigError(f'eval.scancontext_db_size must be >= 1, got {n}')
+        poses = sampler.sample(n, rng)
+        desc = np.empty((n, params.rings, params.sectors))
+        with tqdm(total=n, desc='scancontext database', unit='scan',
+                  disable=not progress) as bar:
+            for start in range(0, n, DB_BATCH):
+                batch = simulator.scan_batch(poses[start:start + DB_BATCH], rng, pre)
+                for i, scan in enumerate(batch):
+                    desc[start + i] = scan_context(scan, params)
+                bar.update(len(batch))
+        return cls(poses[:, :3], desc, params)
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def query(self, points: np.ndarray) -> ScanContextMatch:
+        """Ring-key candidates ranked by column-shift distance (best first, at most
+        ``candidates``; ties keep the KD-tree order)."""
+        points = np.asarray(points)
+        key = points.tobytes() + str(points.shape).encode()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        desc = scan_context(points, self.params)
+        k = min(self.params.candidates, len(self))
+        _, idx = self._tree.query(ring_key(desc), k=k)
+        idx = np.atleast_1d(idx)
+        d = shift_distances(desc, self.descriptors[idx])
+        best_shift = np.argmin(d, axis=1)
+        dist = d[np.arange(len(idx)), best_shift]
+        order = np.argsort(dist, kind='stable')
+        match = ScanContextMatch(idx[order], dist[order], best_shift[order],
+                                 self.positions[idx[order]])
+        self._last = (key, match)
+        return match
+
+    def predict(self, points: np.ndarray) -> MoG:
+        """MoG of the top ``top_k`` matches: means = their positions, sigma_xy = sigma_z =
+        ``sigma_m``, uniform weights, beta = 1 (paper Sec. IV-B)."""
+        match = self.query(points)
+        return MoG.from_hypotheses(match.positions[:self.params.top_k], self.params.sigma_m)
+
+    def best_position(self, points: np.ndarray) -> np.ndarray:
+        """``(3,)`` position of the single best match (place recognition)."""
+        return self.query(points).positions[0].copy()

@@ -1,0 +1,169 @@
+"""ScanContext and random baselines, and the source factory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.baselines import (make_source, RandomBaseline, scan_context,
+                                    scan_context_distance, ScanContextBaseline,
+                                    ScanContextParams)
+from mesh_mcl_ros.baselines.scancontext import ring_key, shift_distances
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import ConfigError, InputError
+from mesh_mcl_ros.filter import ObservationSource, place_estimate
+
+P = ScanContextParams()   # 20 rings x 60 sectors, 20 m: rings 1 m wide, sectors 6 deg
+
+
+def polar(r: float, deg: float, z: float) -> list[float]:
+    return [r * np.cos(np.deg2rad(deg)), r * np.sin(np.deg2rad(deg)), z]
+
+
+def test_descriptor_equals_hand_computed_bins():
+    pts = np.array([
+        polar(0.5, 3.0, 0.1),      # ring 0, sector 0: z + 2 = 2.1
+        polar(0.7, 4.0, -0.5),     # same bin, lower: the max stays 2.1
+        polar(5.5, 93.0, 1.0),     # ring ceil(5.5) - 1 = 5, sector ceil(15.5) - 1 = 15: 3.0
+        polar(19.9, 357.0, -1.0),  # ring 19, sector 59: 1.0
+        polar(2.5, 183.0, -3.0),   # ring 2, sector 30: -1.0 (below -2 m stays negative)
+        polar(12.0, 0.0, 0.0),     # azimuth 0 -> sector 0 (ceil clamps to 1), ring 11: 2.0
+        polar(25.0, 45.0, 0.0),    # beyond 20 m: ignored
+    ])
+    expected = np.zeros((20, 60))
+    expected[0, 0] = 2.1
+    expected[5, 15] = 3.0
+    expected[19, 59] = 1.0
+    expected[2, 30] = -1.0
+    expected[11, 0] = 2.0
+    np.testing.assert_allclose(scan_context(pts), expected, atol=1e-12)
+    np.testing.assert_allclose(ring_key(expected)[[0, 5]], [2.1 / 60, 3.0 / 60])
+    with pytest.raises(InputError):
+        scan_context(np.zeros((4, 2)))
+
+
+def _structured_cloud(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
+    """Points at mid-sector azimuths and mid-ring ranges (away from bin edges)."""
+    sector = rng.integers(0, 60, n)
+    ring = rng.integers(0, 20, n)
+    deg = (sector + 0.5 + rng.uniform(-0.3, 0.3, n)) * 6.0
+    r = ring + 0.5 + rng.uniform(-0.3, 0.3, n)
+    z = rng.uniform(-1.0, 3.0, n) + 0.1 * sector   # heights that differ between sectors
+    return np.array([polar(a, b, c) for a, b, c in zip(r, deg, z)])
+
+
+@pytest.mark.parametrize('k', [7, 45])
+def test_yawed_copy_matches_at_the_right_shift(rng, k):
+    cloud = _structured_cloud(rng)
+    yawed = geometry.transform_points(
+        geometry.make_pose([0, 0, 0], geometry.quat_from_yaw(np.deg2rad(6.0 * k))), cloud)
+    a, b = scan_context(cloud), scan_context(yawed)
+    dist, shift = scan_context_distance(b, a)
+    assert shift == k and dist < 1e-9
+    # shifted by one column less, the match degrades
+    assert shift_distances(b, a[None])[0, k - 1] > 0.01
+    other = scan_context(_structured_cloud(np.random.default_rng(99)))
+    assert scan_context_distance(b, other)[0] > 0.05
+
+
+def test_empty_columns_are_not_compared():
+    a = np.zeros((20, 60))
+    b = np.zeros((20, 60))
+    a[:, 0] = np.arange(20)
+    b[:, 0] = np.arange(20) * 3.0      # parallel column: cosine 1
+    b[:, 1] = 5.0                      # empty in a: ignored, as in distDirectSC
+    assert scan_context_distance(a, b) == (pytest.approx(0.0, abs=1e-12), 0)
+    assert shift_distances(a, np.zeros((1, 20, 60)))[0, 0] == np.inf
+
+
+def test_database_retrieval_and_mog():
+    rng = np.random.default_rng(5)
+    clouds = [_structured_cloud(rng, 1500) for _ in range(40)]
+    poses = geometry.make_pose(rng.uniform(0, 30, (40, 3)), np.tile([0, 0, 0, 1.0], (40, 1)))
+    db = ScanContextBaseline.from_scans(poses, clouds, P)
+    query = geometry.transform_points(
+        geometry.make_pose([0, 0, 0], geometry.quat_from_yaw(np.deg2rad(6.0 * 11))), clouds[17])
+    match = db.query(query)
+    assert match.indices[0] == 17 and match.shifts[0] == 11 and match.distances[0] < 1e-9
+    assert len(match.indices) == P.candidates and np.all(np.diff(match.distances) >= 0)
+    mog = db.predict(query)
+    np.testing.assert_allclose(mog.means, poses[match.indices[:5], :3])
+    np.testing.assert_allclose(mog.sigmas, 0.5)
+    np.testing.assert_allclose(mog.weights, 0.2)
+    assert mog.beta == 1.0
+    np.testing.assert_allclose(db.best_position(query), poses[17, :3])
+    np.testing.assert_allclose(place_estimate(db, query, mog), poses[17, :3])
+    assert isinstance(db, ObservationSource)
+
+
+def test_random_baseline_draws_distinct_pool_positions(rng):
+    pool = rng.uniform(0, 50, (20, 3))
+    base = RandomBaseline(pool, rng, top_k=5, sigma_m=0.5)
+    hits = np.zeros(20)
+    for _ in range(2000):
+        mog = base.predict(np.zeros((10, 3), np.float32))
+        idx = [int(np.flatnonzero(np.all(pool == m, axis=1))[0]) for m in mog.means]
+        assert len(set(idx)) == 5
+        hits[idx] += 1
+    np.testing.assert_allclose(mog.sigmas, 0.5)
+    np.testing.assert_allclose(mog.weights, 0.2)
+    # uniform: each pool pose in 5/20 of the draws
+    np.testing.assert_allclose(hits / 2000, 0.25, atol=0.04)
+
+
+# ---------------------------------------------------------------------- on a simulated building
+def _box(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return trimesh.creation.box(extents=hi - lo).apply_translation((lo + hi) / 2)
+
+
+@pytest.fixture(scope='module')
+def small_building():
+    """A 14 m x 9 m room, 3 m high, with an inner wall and two pillars (not symmetric)."""
+    from mesh_mcl_ros.mesh import Building
+
+    parts = [_box((-0.2, -0.2, -0.2), (14.2, 9.2, 0)), _box((-0.2, -0.2, 3), (14.2, 9.2, 3.2)),
+             _box((-0.2, -0.2, 0), (0, 9.2, 3)), _box((14, -0.2, 0), (14.2, 9.2, 3)),
+             _box((0, -0.2, 0), (14, 0, 3)), _box((0, 9, 0), (14, 9.2, 3)),
+             _box((6, 0, 0), (6.2, 5, 3)), _box((3, 6.5, 0), (3.6, 7.1, 3)),
+             _box((10, 2, 0), (11, 2.4, 3))]
+    cfg = Config()
+    cfg.sensor.sim_azimuth_steps = 180
+    cfg.preprocess.num_points = 1024
+    return Building.from_mesh(trimesh.util.concatenate(parts), cfg), cfg
+
+
+def test_factory_builds_baselines_that_localize_in_the_building(small_building):
+    building, cfg = small_building
+    cfg.eval.scancontext_db_size = 80
+    rng = np.random.default_rng(0)
+    sc = make_source('scancontext', cfg, building, rng=rng, progress=False)
+    assert isinstance(sc, ScanContextBaseline) and len(sc) == 80
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    # queries at database poses, yawed by a whole number of sectors: found again
+    errors = []
+    for i in range(0, 80, 8):
+        pose = geometry.make_pose(sc.positions[i], geometry.quat_from_yaw(
+            rng.integers(60) * np.deg2rad(6.0)))
+        scan = sim.scan(pose, rng, cfg.preprocess)
+        errors.append(np.linalg.norm(sc.best_position(scan) - sc.positions[i]))
+    assert np.median(errors) < 0.5
+    rnd = make_source('random', cfg, building, rng=rng)
+    mog = rnd.predict(scan)
+    assert isinstance(rnd, RandomBaseline) and mog.num_components == 5
+    floor_xy = building.floor_points[:, :2]
+    assert np.all((mog.means[:, :2] >= floor_xy.min(0)) & (mog.means[:, :2] <= floor_xy.max(0)))
+
+
+def test_factory_rejects_bad_requests():
+    cfg = Config()
+    with pytest.raises(ConfigError, match='unknown observation source'):
+        make_source('icp', cfg)
+    with pytest.raises(ConfigError, match='building'):
+        make_source('random', cfg)
+    with pytest.raises(ConfigError, match='model_path'):
+        make_source('decoder', cfg)
