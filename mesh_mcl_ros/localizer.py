@@ -9,8 +9,8 @@ same procedure used for generating training poses"); the base -> lidar extrinsic
 
 One update (:meth:`Localizer.process`), gated like nav2_amcl:
 
-1. drop the cloud if it is not newer than the newest one processed (stale), or reset on a
-   time jump;
+1. drop the cloud if it is not newer than the newest one processed (stale); a time jump
+   backwards in the odometry resets the localizer (global re-initialisation);
 2. interpolate the odometry at the cloud stamp (no odometry there: dropped);
 3. skip it if the last update is less than ``1 / max_update_rate_hz`` ago (rate limit, not a
    drop), or if the base moved less than ``update_min_d`` / ``update_min_a`` and the last
@@ -280,14 +280,11 @@ class Localizer:
             self._reset(reason)
         self.counters.clouds += 1
         node = self.config.node
-        if self._newest_cloud is not None:
-            if stamp < self._newest_cloud - node.time_jump_threshold_s:
-                self._reset(f'cloud time jumped back {self._newest_cloud - stamp:.3f} s '
-                            f'({self._newest_cloud:.3f} -> {stamp:.3f})')
-                self.odometry.clear()
-            elif stamp <= self._newest_cloud:
-                self.counters.dropped_stale += 1
-                return None
+        if self._newest_cloud is not None and stamp <= self._newest_cloud:
+            # A time jump shows in the odometry too (add_odometry resets); a cloud alone
+            # stamped in the past is stale, so one bogus stamp cannot wipe the filter.
+            self.counters.dropped_stale += 1
+            return None
         odom = self.odometry.at(stamp, node.odom_tolerance_s)
         if odom is None:
             self.counters.dropped_no_odom += 1

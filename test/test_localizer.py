@@ -201,12 +201,13 @@ def test_time_jump_backwards_resets(rng, caplog):
     assert np.linalg.norm(ups[-1][1].pose[:3] - base[ups[-1][0], :3]) < 1.0
 
 
-def test_cloud_time_jump_also_resets(rng):
+def test_cloud_stamped_in_the_past_alone_is_stale_not_a_reset(rng):
     stamps, base = walk(6.0)
     loc, _ = make(small_config(), stamps, base)
     feed(loc, stamps, base, rng)
-    assert loc.process(stamps[0] - 5.0, cloud(rng)) is None   # no odometry there yet
-    assert loc.counters.resets == 1 and loc.counters.dropped_no_odom == 1
+    assert loc.process(stamps[0] - 5.0, cloud(rng)) is None   # e.g. one bogus stamp
+    assert loc.counters.resets == 0 and loc.counters.dropped_stale == 1
+    assert np.std(loc.particle_poses()[:, 0]) < 1.0           # the filter is untouched
 
 
 def test_stale_and_uncovered_clouds_are_dropped(rng):

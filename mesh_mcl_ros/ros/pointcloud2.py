@@ -204,8 +204,8 @@ def read_xyz(msg: Any) -> np.ndarray:
                 f'x/y/z must be single float32 (7) or float64 (8)')
     rec = read_points(msg, ('x', 'y', 'z'))
     xyz = np.empty((rec.shape[0], 3), dtype=np.float64)
-    xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec['x'], rec['y'], rec['z']
-    with np.errstate(over='ignore', invalid='ignore'):
+    with np.errstate(all='ignore'):  # garbage bytes may hold signalling NaNs
+        xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec['x'], rec['y'], rec['z']
         pts = xyz.astype(np.float32)
     pts = pts[np.isfinite(pts).all(axis=1)]
     if pts.shape[0] == 0:

@@ -1,0 +1,48 @@
+# Parameters of the mesh_mcl_ros localizer node (ros2 run mesh_mcl_ros localizer
+#   --ros-args --params-file config/localizer.yaml).
+# Nested keys are the config schema's dotted names (filter.num_particles, ...); every field of
+# mesh_mcl_ros.config.Config is a parameter (see `mesh-mcl config dump`), this file sets the
+# ones a deployment touches. `Config.load` reads this file too (CLI: --config).
+/**:
+  ros__parameters:
+    node:
+      # exported model (mesh-mcl export) and the mesh it was trained on (file or world name)
+      model_file: ''
+      mesh_file: ''
+      global_frame_id: map
+      # empty: taken from the odometry message (header.frame_id / child_frame_id)
+      odom_frame_id: ''
+      base_frame_id: ''
+      # base -> lidar: x y z (m) qx qy qz qw
+      lidar_extrinsic: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+      # nav2_amcl names: update after this much motion (m, rad) ...
+      update_min_d: 0.2
+      update_min_a: 0.2
+      # ... at most this often (paper: about 1 Hz); standing still, at this rate
+      max_update_rate_hz: 1.0
+      nomotion_update_rate_hz: 1.0
+      odom_tolerance_s: 0.2
+      odom_buffer_s: 10.0
+      time_jump_threshold_s: 1.0
+      diagnostics_period_s: 1.0
+      points_qos_depth: 5
+      odom_qos_depth: 50
+      initialpose_qos_depth: 1
+      seed: 0
+    filter:
+      num_particles: 1000
+      kappa_s2r: 0.5
+      use_confidence: true
+      inject_k: 5
+      dbscan_eps_m: 1.0
+      dbscan_min_samples: 100
+    motion:
+      trans_per_m: 0.1
+      trans_per_s: 0.05
+      rot_per_rad: 0.1
+      rot_per_s: 0.02
+      z_factor: 0.3
+    preprocess:
+      min_range_m: 0.5
+      max_range_m: 20.0
+      num_points: 4096

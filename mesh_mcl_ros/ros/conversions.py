@@ -1,0 +1,135 @@
+"""Core objects <-> ROS messages, at the node's boundary.
+
+The readers (``*_from_msg``, duck-typed, ROS-free) live in :mod:`.readers` and are re-exported
+here. The writers build rclpy messages: the filter estimate as ``PoseWithCovarianceStamped``
+(full 6x6 covariance, row-major, x y z then rotation about fixed x y z), the particles as
+``PoseArray``, the MoG as a ``MarkerArray`` and the counters as a ``DiagnosticArray``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped
+import numpy as np
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mesh_mcl_ros.model.mog import MoG
+from mesh_mcl_ros.ros.readers import (  # noqa: F401 (re-exported)
+    covariance_from_msg, NS_PER_S, odometry_from_msg, pose_from_msg, pose_stamped_from_msg,
+    stamp_ns, stamp_s)
+
+#: MarkerArray: namespaces of the MoG spheres and of their weight labels.
+MARKER_NS_SPHERES = 'mog_components'
+MARKER_NS_LABELS = 'mog_weights'
+#: Sphere alpha = ALPHA_MIN + (1 - ALPHA_MIN) * w / max(w); labels float this high (m).
+ALPHA_MIN = 0.15
+LABEL_HEIGHT_M = 0.4
+LABEL_OFFSET_M = 0.6
+#: Sphere size: a radius of this many sigmas (scale = diameter).
+SPHERE_SIGMAS = 1.0
+
+
+# ------------------------------------------------------------------------------ writers
+def stamp_msg(ns: int) -> Time:
+    """``builtin_interfaces/Time`` from integer nanoseconds."""
+    ns = int(ns)
+    return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
+
+
+def pose_to_msg(pose: np.ndarray) -> Pose:
+    """``(7,)`` -> ``geometry_msgs/Pose``."""
+    x, y, z, qx, qy, qz, qw = (float(v) for v in np.asarray(pose, dtype=np.float64))
+    msg = Pose()
+    msg.position.x, msg.position.y, msg.position.z = x, y, z
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = qx, qy, qz, qw
+    return msg
+
+
+def estimate_to_msg(pose: np.ndarray, covariance: np.ndarray, stamp: int,
+                    frame_id: str) -> PoseWithCovarianceStamped:
+    """Base pose ``(7,)`` and ``(6, 6)`` covariance -> ``PoseWithCovarianceStamped``.
+
+    ``stamp`` is integer nanoseconds (the cloud's stamp).
+    """
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp = stamp_msg(stamp)
+    msg.header.frame_id = frame_id
+    msg.pose.pose = pose_to_msg(pose)
+    cov = np.asarray(covariance, dtype=np.float64).reshape(6, 6)
+    msg.pose.covariance = np.ascontiguousarray(0.5 * (cov + cov.T)).reshape(36)
+    return msg
+
+
+def particles_to_msg(poses: np.ndarray, stamp: int, frame_id: str) -> PoseArray:
+    """Particles ``(N, 7)`` (base poses) -> ``PoseArray`` (nav2_amcl ``particle_cloud``)."""
+    msg = PoseArray()
+    msg.header.stamp = stamp_msg(stamp)
+    msg.header.frame_id = frame_id
+    msg.poses = [pose_to_msg(p) for p in np.asarray(poses, dtype=np.float64)]
+    return msg
+
+
+def mog_to_markers(mog: MoG, stamp: int, frame_id: str) -> MarkerArray:
+    """The K hypotheses: spheres at the means (diameter 2 sigma per axis, alpha ~ weight) and
+    text labels with the weight and beta. A DELETEALL marker first clears the previous ones."""
+    out = MarkerArray()
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    out.markers.append(clear)
+    top = float(np.max(mog.weights)) or 1.0
+    for i, (mean, sigma, w) in enumerate(zip(mog.means, mog.sigmas, mog.weights)):
+        for kind in (Marker.SPHERE, Marker.TEXT_VIEW_FACING):
+            m = Marker()
+            m.header.stamp = stamp_msg(stamp)
+            m.header.frame_id = frame_id
+            m.id = i
+            m.type = kind
+            m.action = Marker.ADD
+            m.pose.position.x, m.pose.position.y = float(mean[0]), float(mean[1])
+            m.pose.position.z = float(mean[2])
+            m.pose.orientation.w = 1.0
+            if kind == Marker.SPHERE:
+                m.ns = MARKER_NS_SPHERES
+                m.scale.x = m.scale.y = float(2.0 * SPHERE_SIGMAS * sigma[0])
+                m.scale.z = float(2.0 * SPHERE_SIGMAS * sigma[1])
+                m.color.r, m.color.g, m.color.b = 0.1, 0.8, 0.2
+                m.color.a = float(ALPHA_MIN + (1.0 - ALPHA_MIN) * float(w) / top)
+            else:
+                m.ns = MARKER_NS_LABELS
+                m.pose.position.z += LABEL_OFFSET_M
+                m.scale.z = LABEL_HEIGHT_M
+                m.color.r = m.color.g = m.color.b = m.color.a = 1.0
+                m.text = f'w={float(w):.2f} beta={mog.beta:.2f}'
+            out.markers.append(m)
+    return out
+
+
+def diagnostics_to_msg(name: str, hardware_id: str, level_ok: bool, message: str,
+                       values: dict[str, Any], stamp: int) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` (OK or WARN) with the given key/value pairs."""
+    status = DiagnosticStatus()
+    status.level = DiagnosticStatus.OK if level_ok else DiagnosticStatus.WARN
+    status.name = name
+    status.hardware_id = hardware_id
+    status.message = message
+    status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp_msg(stamp)
+    msg.status = [status]
+    return msg
+
+
+def diagnostics_values(msg: DiagnosticArray) -> dict[str, str]:
+    """Key -> value of the first status (tests, tools)."""
+    return {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return f'{value:.4g}'
+    return str(value)

@@ -1,0 +1,312 @@
+"""The ``localizer`` node: thin glue around :class:`mesh_mcl_ros.localizer.Localizer`.
+
+Parameters -> Config -> core objects -> convert at the boundary (KISS-ICP OdometryServer
+style); no filtering or ray casting here.
+
+Topics (names relative, remap as usual; nav2_amcl's equivalents in brackets):
+
+* subscribes ``points`` (PointCloud2, sensor-data QoS) [scan], ``odom`` (nav_msgs/Odometry)
+  [tf odom -> base], ``initialpose`` (PoseWithCovarianceStamped, optional) [initialpose];
+* publishes ``pose`` (PoseWithCovarianceStamped of the base in ``node.global_frame_id``,
+  reliable + transient local, depth 1) [amcl_pose: remap ``pose:=amcl_pose`` for nav2 tools],
+  ``particle_cloud`` (PoseArray) [particle_cloud], ``hypotheses`` (MarkerArray of the MoG),
+  ``/diagnostics`` (DiagnosticArray);
+* services ``reinitialize_global_localization`` and ``request_nomotion_update``
+  (std_srvs/Empty) [same names].
+
+Inference never blocks the subscriptions: the cloud callback converts the message and stores
+it in a one-slot queue (a cloud still waiting there when the next arrives is counted as
+dropped); a worker thread runs :meth:`Localizer.process` and publishes. Malformed input is
+logged (throttled) and skipped: the node never dies on input. The map -> odom transform is not
+broadcast (tf2 is not part of this install); consumers use ``pose``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import sys
+import threading
+import time
+import traceback
+from typing import Any, Callable, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Empty
+from visualization_msgs.msg import MarkerArray
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import MeshMclError
+from mesh_mcl_ros.localizer import CoreFactory, Localizer, Update, validate_config
+from mesh_mcl_ros.ros import conversions, qos
+from mesh_mcl_ros.ros.parameters import declare_config
+from mesh_mcl_ros.ros.pointcloud2 import read_xyz
+
+NODE_NAME = 'mesh_mcl_localizer'
+#: Throttle period of repeated warnings about bad input, seconds.
+WARN_THROTTLE_S = 5.0
+#: The worker re-checks its stop flag at least this often, seconds.
+WORKER_WAIT_S = 0.2
+#: destroy_node waits this long for the worker to finish an update, seconds.
+WORKER_JOIN_S = 10.0
+DIAGNOSTIC_NAME = 'mesh_mcl_localizer: localization'
+
+#: A core factory: ``(config, logger) -> Localizer`` (:class:`CoreFactory` by default).
+Core = Callable[[Config, Any], Localizer]
+
+
+@dataclass
+class NodeCounters:
+    """Input bookkeeping of the node itself (the Localizer counts the rest)."""
+
+    clouds_received: int = 0
+    clouds_rejected: int = 0    #: malformed PointCloud2 (logged, skipped)
+    dropped_queue: int = 0      #: replaced in the one-slot queue before the worker took it
+    odom_rejected: int = 0      #: non-finite / malformed odometry
+    initialpose_rejected: int = 0
+
+
+class LocalizerNode(Node):
+    """The localizer node. ``core`` builds the Localizer (inject sources for tests);
+    other keyword arguments go to ``rclpy.node.Node`` (``context``, ``parameter_overrides``)."""
+
+    def __init__(self, core: Optional[Core] = None, *, node_name: str = NODE_NAME,
+                 **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.config = declare_config(self)
+        validate_config(self.config)
+        node = self.config.node
+        self.localizer = (core or CoreFactory())(self.config, self.get_logger())
+        self.counters = NodeCounters()
+        self.frames = {'odom': node.odom_frame_id, 'base': node.base_frame_id}
+        self.last_update: Optional[Update] = None
+        #: receive -> pose published of the last update, ms (the bench reads it).
+        self.last_latency_ms = float('nan')
+        self._cond = threading.Condition()
+        self._slot: Optional[tuple[int, np.ndarray, float]] = None
+        self._requests: list[tuple[Any, ...]] = []
+        self._stop = False
+        self._last_stamp_ns = 0
+
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', qos.pose())
+        self.particles_pub = self.create_publisher(PoseArray, 'particle_cloud',
+                                                   qos.particle_cloud())
+        self.hypotheses_pub = self.create_publisher(MarkerArray, 'hypotheses', qos.hypotheses())
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                     qos.diagnostics())
+        self.create_subscription(PointCloud2, 'points', self._on_points,
+                                 qos.points(node.points_qos_depth))
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos.odom(node.odom_qos_depth))
+        self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
+                                 qos.initialpose(node.initialpose_qos_depth))
+        self.create_service(Empty, 'reinitialize_global_localization', self._on_reinitialize)
+        self.create_service(Empty, 'request_nomotion_update', self._on_nomotion)
+        self.create_timer(node.diagnostics_period_s, self.publish_diagnostics)
+        self._worker = threading.Thread(target=self._run, name='localizer-worker', daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f'localizing in "{node.global_frame_id}" with {self.config.filter.num_particles} '
+            f'particles, updates <= {node.max_update_rate_hz} Hz')
+
+    # ------------------------------------------------------------------ callbacks (fast)
+    def _on_points(self, msg: PointCloud2) -> None:
+        self.counters.clouds_received += 1
+        try:
+            points = read_xyz(msg)
+            stamp = conversions.stamp_ns(msg.header.stamp)
+        except MeshMclError as exc:
+            self.counters.clouds_rejected += 1
+            self.get_logger().warning(f'skipping a PointCloud2: {exc}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        except Exception as exc:  # the node never dies on input
+            self.counters.clouds_rejected += 1
+            self.get_logger().error(f'skipping an unreadable PointCloud2: {exc!r}',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        with self._cond:
+            if self._slot is not None:
+                self.counters.dropped_queue += 1
+            self._slot = (stamp, points, time.perf_counter())
+            self._cond.notify()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            stamp, pose, frame, child = conversions.odometry_from_msg(msg)
+        except (MeshMclError, AttributeError, TypeError, ValueError) as exc:
+            self.counters.odom_rejected += 1
+            self.get_logger().warning(f'skipping an Odometry message: {exc}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        for key, got in (('odom', frame), ('base', child)):
+            want = getattr(self.config.node, f'{key}_frame_id')
+            if want and got and got != want:
+                self.get_logger().warning(
+                    f'odometry {key} frame is "{got}", parameter node.{key}_frame_id says '
+                    f'"{want}"', throttle_duration_sec=WARN_THROTTLE_S)
+            elif not want:
+                self.frames[key] = got
+        self.localizer.add_odometry(stamp, pose)
+
+    def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
+        frame = self.config.node.global_frame_id
+        try:
+            if msg.header.frame_id not in ('', frame):
+                raise MeshMclError(f'initialpose is in frame "{msg.header.frame_id}", expected '
+                                   f'"{frame}" (no tf here to transform it)')
+            pose = conversions.pose_from_msg(msg.pose.pose)
+            cov = conversions.covariance_from_msg(msg.pose.covariance)
+        except MeshMclError as exc:
+            self.counters.initialpose_rejected += 1
+            self.get_logger().warning(f'ignoring initialpose: {exc}')
+            return
+        self._request(('initialpose', pose, cov))
+
+    def _on_reinitialize(self, request: Empty.Request, response: Empty.Response) -> Any:
+        self.get_logger().info('global re-initialisation requested')
+        self._request(('reinitialize',))
+        return response
+
+    def _on_nomotion(self, request: Empty.Request, response: Empty.Response) -> Any:
+        self._request(('nomotion',))
+        return response
+
+    def _request(self, req: tuple[Any, ...]) -> None:
+        with self._cond:
+            self._requests.append(req)
+            self._cond.notify()
+
+    # ------------------------------------------------------------------ worker
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._stop or self._slot is not None
+                                    or bool(self._requests), timeout=WORKER_WAIT_S)
+                if self._stop:
+                    return
+                slot, self._slot = self._slot, None
+                requests, self._requests = self._requests, []
+            try:
+                for req in requests:
+                    self._apply(req)
+                if slot is not None:
+                    self._process(*slot)
+            except Exception:  # never let the worker die; log and go on
+                self.get_logger().error('localizer update failed:\n' + traceback.format_exc(),
+                                        throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _apply(self, req: tuple[Any, ...]) -> None:
+        if req[0] == 'reinitialize':
+            self.localizer.reinitialize()
+            self.publish_particles(self._now_or_last())
+        elif req[0] == 'initialpose':
+            self.localizer.set_initial_pose(req[1], req[2])
+            self.publish_particles(self._now_or_last())
+        elif req[0] == 'nomotion':
+            self.localizer.request_nomotion_update()
+
+    def _process(self, stamp_ns: int, points: np.ndarray, t_received: float) -> None:
+        self._last_stamp_ns = stamp_ns
+        try:
+            update = self.localizer.process(stamp_ns / conversions.NS_PER_S, points)
+        except MeshMclError as exc:
+            self.get_logger().warning(f'cloud skipped: {exc}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        if update is None:
+            return
+        frame = self.config.node.global_frame_id
+        self.pose_pub.publish(conversions.estimate_to_msg(update.pose, update.covariance,
+                                                          stamp_ns, frame))
+        self.last_latency_ms = (time.perf_counter() - t_received) * 1e3
+        self.last_update = update
+        self.publish_particles(stamp_ns)
+        self.hypotheses_pub.publish(conversions.mog_to_markers(update.mog, stamp_ns, frame))
+        self.publish_diagnostics()
+
+    # ------------------------------------------------------------------ outputs
+    def publish_particles(self, stamp_ns: int) -> None:
+        self.particles_pub.publish(conversions.particles_to_msg(
+            self.localizer.particle_poses(), stamp_ns, self.config.node.global_frame_id))
+
+    def diagnostics(self) -> dict[str, Any]:
+        """The figures published on ``/diagnostics`` (also handy for tests and the bench)."""
+        loc = self.localizer.counters
+        up = self.last_update
+        nan = float('nan')
+        return {
+            'converged': bool(up.converged) if up else False,
+            'beta': up.beta if up else nan,
+            'clusters': up.n_clusters if up else 0,
+            'n_eff': up.n_eff if up else nan,
+            'model_latency_ms': up.model_latency_ms if up else nan,
+            'process_latency_ms': up.process_latency_ms if up else nan,
+            'receive_to_pose_ms': self.last_latency_ms,
+            'updates': loc.updates,
+            'clouds_received': self.counters.clouds_received,
+            'clouds_rejected': self.counters.clouds_rejected,
+            'dropped_scans': self.counters.dropped_queue + loc.dropped,
+            'dropped_queue': self.counters.dropped_queue,
+            'dropped_stale': loc.dropped_stale,
+            'dropped_no_odom': loc.dropped_no_odom,
+            'dropped_invalid': loc.dropped_invalid,
+            'rate_limited': loc.rate_limited,
+            'no_motion': loc.no_motion,
+            'resets': loc.resets,
+            'odom_rejected': self.counters.odom_rejected,
+            'odom_out_of_order': loc.odom_out_of_order,
+            'odom_frame': self.frames['odom'],
+            'base_frame': self.frames['base'],
+        }
+
+    def publish_diagnostics(self) -> None:
+        values = self.diagnostics()
+        if self.last_update is None:
+            message = 'waiting for clouds and odometry'
+        else:
+            message = 'converged' if values['converged'] else 'not converged'
+        self.diagnostics_pub.publish(conversions.diagnostics_to_msg(
+            DIAGNOSTIC_NAME, self.get_name(), bool(values['converged']), message, values,
+            self._now_or_last()))
+
+    def _now_or_last(self) -> int:
+        now = self.get_clock().now().nanoseconds
+        return now if now > 0 else self._last_stamp_ns
+
+    def destroy_node(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        if self._worker.is_alive() and threading.current_thread() is not self._worker:
+            self._worker.join(timeout=WORKER_JOIN_S)
+        super().destroy_node()
+
+
+def main(args: Optional[list[str]] = None) -> int:
+    """``ros2 run mesh_mcl_ros localizer --ros-args --params-file config/localizer.yaml``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = LocalizerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MeshMclError as exc:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,289 @@
+"""The localizer node with real rclpy in process: a simulated walk, services, parameters.
+
+The observation source is the exact synthetic one of test_localizer (a MoG on the ground
+truth plus decoys), injected through the node's core factory; no model, no mesh. Every wait is
+bounded. The helpers here are shared with test_ros_adversarial.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from typing import Callable
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Empty
+from test_localizer import cloud, EXTRINSIC, OracleSource, odom_of, uniform_sampler, walk
+from visualization_msgs.msg import MarkerArray
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import ConfigError
+from mesh_mcl_ros.localizer import CoreFactory
+from mesh_mcl_ros.ros import conversions, pointcloud2 as pc2, qos
+from mesh_mcl_ros.ros.localizer_node import LocalizerNode, main
+
+from conftest import REPO
+
+#: One DDS domain per test session (no cross-talk with other sessions on this machine).
+DOMAIN_ID = 1 + os.getpid() % 200
+NS = conversions.NS_PER_S
+
+
+@contextlib.contextmanager
+def ros_context():
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def small_overrides(**extra) -> list[Parameter]:
+    values = {'filter.num_particles': 400, 'filter.dbscan_min_samples': 40,
+              'preprocess.num_points': 128,
+              'node.lidar_extrinsic': [float(v) for v in EXTRINSIC]}
+    values.update(extra)
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def odom_msg(stamp_s: float, pose: np.ndarray) -> Odometry:
+    msg = Odometry()
+    msg.header.stamp = conversions.stamp_msg(round(stamp_s * NS))
+    msg.header.frame_id = 'odom'
+    msg.child_frame_id = 'base_link'
+    msg.pose.pose = conversions.pose_to_msg(pose)
+    return msg
+
+
+def cloud_msg(stamp_s: float, points: np.ndarray) -> PointCloud2:
+    n = len(points)
+    return pc2.to_msg(pc2.pack_xt32(points, np.full(n, stamp_s), np.arange(n) % 32),
+                      round(stamp_s * NS), 'lidar')
+
+
+class Driver:
+    """The test side: publishers, subscribers, service clients, and a bounded spin."""
+
+    def __init__(self, ctx: Context, node: LocalizerNode) -> None:
+        self.loc_node = node
+        self.node = rclpy.create_node('test_driver', context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(node)
+        self.executor.add_node(self.node)
+        n = self.node
+        self.points_pub = n.create_publisher(PointCloud2, 'points', qos.replay())
+        self.odom_pub = n.create_publisher(Odometry, 'odom', qos.replay())
+        self.initialpose_pub = n.create_publisher(PoseWithCovarianceStamped, 'initialpose',
+                                                  qos.replay())
+        self.poses: list[PoseWithCovarianceStamped] = []
+        self.particles: list[PoseArray] = []
+        self.markers: list[MarkerArray] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        n.create_subscription(PoseWithCovarianceStamped, 'pose', self.poses.append, qos.pose())
+        n.create_subscription(PoseArray, 'particle_cloud', self.particles.append,
+                              qos.particle_cloud())
+        n.create_subscription(MarkerArray, 'hypotheses', self.markers.append, qos.hypotheses())
+        n.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                              qos.diagnostics())
+        self.reinit = n.create_client(Empty, 'reinitialize_global_localization')
+        self.nomotion = n.create_client(Empty, 'request_nomotion_update')
+        assert self.spin_until(lambda: self.points_pub.get_subscription_count() > 0
+                               and self.odom_pub.get_subscription_count() > 0
+                               and self.node.count_publishers('pose') > 0, 10.0)
+
+    def spin_until(self, cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not cond() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.005)
+        return cond()
+
+    def call(self, client, timeout_s: float = 5.0):
+        assert client.wait_for_service(timeout_sec=timeout_s)
+        future = client.call_async(Empty.Request())
+        assert self.spin_until(future.done, timeout_s), 'service call timed out'
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.loc_node.destroy_node()
+
+
+def make_node(ctx: Context, stamps, base, overrides=None) -> tuple[LocalizerNode, OracleSource]:
+    src = OracleSource(stamps, geometry.compose(base, EXTRINSIC)[:, :3])
+    node = LocalizerNode(CoreFactory(source=src, init_sampler=uniform_sampler,
+                                     rng=np.random.default_rng(3)),
+                         context=ctx, parameter_overrides=overrides or small_overrides())
+    src.clock = lambda: node.localizer.current_stamp
+    return node, src
+
+
+def drive(drv: Driver, stamps, base, rng, start: int, stop: int, cloud_every: int = 5) -> None:
+    """Odometry at every stamp (50 Hz) and a cloud every ``cloud_every`` (10 Hz); each cloud
+    waits (bounded) for the worker to take it, so none is dropped by the test's own speed."""
+    odom = odom_of(base)
+    loc = drv.loc_node.localizer
+    for i in range(start, stop):
+        drv.odom_pub.publish(odom_msg(stamps[i], odom[i]))
+        if i % cloud_every:
+            continue
+        assert drv.spin_until(lambda: (loc.odometry.newest_stamp or 0.0) >= stamps[i] - 1e-6)
+        seen = loc.counters.clouds
+        drv.points_pub.publish(cloud_msg(stamps[i] + 0.004, cloud(rng)))
+        assert drv.spin_until(lambda: loc.counters.clouds > seen)
+
+
+def spread_xy(msg: PoseArray) -> float:
+    xy = np.array([[p.position.x, p.position.y] for p in msg.poses])
+    return float(np.sqrt(xy.var(axis=0).sum()))
+
+
+def share_near(msg: PoseArray, xy: np.ndarray, radius_m: float = 1.0) -> float:
+    """Share of the particles within ``radius_m`` of ``xy`` (decoy injections sit far away)."""
+    got = np.array([[p.position.x, p.position.y] for p in msg.poses])
+    return float(np.mean(np.linalg.norm(got - xy, axis=1) < radius_m))
+
+
+def pose_error(drv: Driver, stamps, base) -> float:
+    msg = drv.poses[-1]
+    i = int(np.argmin(np.abs(stamps + 0.004 - conversions.stamp_s(msg.header.stamp))))
+    return float(np.linalg.norm(conversions.pose_from_msg(msg.pose.pose)[:3] - base[i, :3]))
+
+
+# ---------------------------------------------------------------------------------- tests
+@pytest.fixture(scope='module')
+def walked():
+    """A node that has localized along the first 15 s of a walk (at most 5 Hz updates)."""
+    rng = np.random.default_rng(7)
+    stamps, base = walk(30.0)
+    with ros_context() as ctx:
+        node, src = make_node(ctx, stamps, base,
+                              small_overrides(**{'node.max_update_rate_hz': 5.0}))
+        drv = Driver(ctx, node)
+        try:
+            drive(drv, stamps, base, rng, 0, 750)
+            # at 0.5 m/s, update_min_d = 0.2 m gates updates to every 0.4 s
+            assert drv.spin_until(lambda: len(drv.poses) == node.localizer.counters.updates)
+            yield drv, node, stamps, base, rng
+        finally:
+            drv.close()
+
+
+def test_walk_pose_converges_and_topics_are_complete(walked):
+    drv, node, stamps, base, _ = walked
+    assert pose_error(drv, stamps, base) < 1.0
+    msg = drv.poses[-1]
+    assert msg.header.frame_id == 'map'
+    cov = np.asarray(msg.pose.covariance).reshape(6, 6)
+    assert np.all(np.isfinite(cov)) and np.allclose(cov, cov.T) and cov[0, 0] > 0
+    # the stamp is exactly the cloud's stamp
+    assert any(conversions.stamp_ns(msg.header.stamp) == round((t + 0.004) * NS) for t in stamps)
+    assert drv.spin_until(lambda: bool(drv.particles) and bool(drv.markers))
+    cloud_msg_ = drv.particles[-1]
+    assert cloud_msg_.header.frame_id == 'map' and len(cloud_msg_.poses) == 400
+    assert share_near(cloud_msg_, base[749, :2]) > 0.8
+    markers = drv.markers[-1].markers
+    assert len(markers) == 1 + 2 * 3 and markers[1].scale.x == pytest.approx(0.6)
+    assert drv.spin_until(lambda: bool(drv.diagnostics))
+    values = conversions.diagnostics_values(drv.diagnostics[-1])
+    assert values['converged'] == 'true' and int(values['clusters']) >= 1
+    assert float(values['beta']) == pytest.approx(0.9) and float(values['n_eff']) > 0
+    assert values['dropped_scans'] == '0' and int(values['rate_limited']) > 0
+    assert values['odom_frame'] == 'odom' and values['base_frame'] == 'base_link'
+    assert node.localizer.counters.updates >= 35
+
+
+def test_reinitialize_spreads_then_reconverges(walked):
+    drv, node, stamps, base, rng = walked
+    before = len(drv.particles)
+    drv.call(drv.reinit)
+    assert drv.spin_until(lambda: len(drv.particles) > before)
+    assert spread_xy(drv.particles[before]) > 5.0
+    drive(drv, stamps, base, rng, 750, 1500)
+    assert drv.spin_until(lambda: conversions.stamp_s(drv.poses[-1].header.stamp)
+                          > stamps[1400])
+    assert pose_error(drv, stamps, base) < 1.0
+    assert share_near(drv.particles[-1], base[1499, :2]) > 0.8
+
+
+def test_initialpose_and_nomotion_service():
+    rng = np.random.default_rng(5)
+    stamps, base = walk(4.0, still=True)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides(
+            **{'node.nomotion_update_rate_hz': 0.0}))
+        drv = Driver(ctx, node)
+        try:
+            target = geometry.make_pose([12.0, 4.0, 0.3], geometry.quat_from_yaw(2.0))
+            msg = PoseWithCovarianceStamped()
+            msg.header.frame_id = 'map'
+            msg.pose.pose = conversions.pose_to_msg(target)
+            msg.pose.covariance = np.diag([0.01, 0.01, 1e-4, 1e-4, 1e-4, 0.01]).reshape(36)
+            drv.initialpose_pub.publish(msg)
+            assert drv.spin_until(lambda: bool(drv.particles))
+            got = np.array([[p.position.x, p.position.y] for p in drv.particles[-1].poses])
+            np.testing.assert_allclose(got.mean(0), target[:2], atol=0.05)
+            drive(drv, stamps, base, rng, 0, 60)
+            n = node.localizer.counters.updates
+            assert n == 1 and node.localizer.counters.no_motion > 0   # standing still
+            drv.call(drv.nomotion)
+            drive(drv, stamps, base, rng, 60, 66)
+            assert node.localizer.counters.updates == n + 1
+        finally:
+            drv.close()
+
+
+@pytest.mark.parametrize('name,value', [('node.update_min_d', -1.0),
+                                        ('filter.num_particles', 'many'),
+                                        ('node.lidar_extrinsic', [1.0, 2.0])])
+def test_invalid_parameters_are_refused_at_startup(name, value):
+    stamps, base = walk(1.0)
+    with ros_context() as ctx:
+        with pytest.raises(ConfigError, match=name.replace('.', r'\.')):
+            make_node(ctx, stamps, base, small_overrides(**{name: value}))
+
+
+def test_main_exits_nonzero_on_invalid_parameter(monkeypatch, capfd):
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID))
+    code = main(['localizer', '--ros-args', '-p', 'node.max_update_rate_hz:=-3.0',
+                 '--log-level', 'fatal'])
+    assert code == 1
+    assert 'node.max_update_rate_hz' in capfd.readouterr().err
+
+
+def test_parameter_file_sets_the_config(tmp_path):
+    """config/localizer.yaml is a valid ROS parameter file for the node and for Config.load."""
+    shipped = Config.load(REPO / 'config' / 'localizer.yaml')
+    assert shipped.node.max_update_rate_hz == 1.0 and shipped.filter.num_particles == 1000
+    params = tmp_path / 'params.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    filter:\n      num_particles: 123\n'
+                      '      kappa_s2r: 1\n    node:\n      global_frame_id: world\n'
+                      '    model:\n      sa_mlps: "[[8, 8], [16, 16], [32, 32]]"\n')
+    stamps, base = walk(1.0)
+    with ros_context() as ctx:
+        src = OracleSource(stamps, base[:, :3])
+        node = LocalizerNode(CoreFactory(source=src, init_sampler=uniform_sampler),
+                             context=ctx,
+                             cli_args=['--ros-args', '--params-file', str(params)])
+        try:
+            assert node.config.filter.num_particles == 123
+            assert node.config.filter.kappa_s2r == 1.0
+            assert node.config.node.global_frame_id == 'world'
+            assert node.config.model.sa_mlps == [[8, 8], [16, 16], [32, 32]]
+            assert node.localizer.filter.particles.shape == (123, 7)
+            # every Config field is a declared parameter
+            assert all(node.has_parameter(k) for k in Config().flat())
+        finally:
+            node.destroy_node()
