@@ -1,0 +1,1 @@
+"""Plotting helpers (matplotlib, no pyplot state)."""
