@@ -103,16 +103,21 @@ class LidarSimulator:
         Raises:
             InputError: when a pose sees nothing within the range limits (names the pose).
         """
-        r = self.ranges(poses, rng)
-        valid = (r >= pre.min_range_m) & (r <= pre.max_range_m)
-        out = np.empty((len(r), pre.num_points, 3), dtype=np.float32)
-        for i in range(len(r)):
+        return self.scans_from_ranges(self.ranges(poses, rng), rng, pre, poses)
+
+    def scans_from_ranges(self, ranges: np.ndarray, rng: np.random.Generator,
+                          pre: PreprocessConfig, poses: np.ndarray | None = None) -> np.ndarray:
+        """Preprocess ``(B, R)`` ranges from :meth:`ranges` into ``(B, num_points, 3)`` float32
+        sensor-frame scans (``poses`` only names a failing pose in the error)."""
+        valid = (ranges >= pre.min_range_m) & (ranges <= pre.max_range_m)
+        out = np.empty((len(ranges), pre.num_points, 3), dtype=np.float32)
+        for i in range(len(ranges)):
             try:
                 idx = sample_indices(np.flatnonzero(valid[i]), pre, rng)
             except InputError as exc:
-                raise InputError(f'pose {i} at {np.round(poses[i][:3], 2).tolist()}: {exc}') \
-                    from None
-            out[i] = r[i, idx, None] * self.pattern.directions[idx]
+                where = '' if poses is None else f' at {np.round(poses[i][:3], 2).tolist()}'
+                raise InputError(f'pose {i}{where}: {exc}') from None
+            out[i] = ranges[i, idx, None] * self.pattern.directions[idx]
         return out
 
 
