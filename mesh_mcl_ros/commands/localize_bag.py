@@ -1,0 +1,179 @@
+"""``mesh-mcl localize-bag BAG --model FILE --mesh FILE_OR_WORLD [--gt TUM] [--out DIR]
+[--json]``: the node's pipeline offline, without middleware.
+
+Reads the bag's odometry and clouds in log-time order into a
+:class:`~mesh_mcl_ros.localizer.Localizer` (the same gating, interpolation and extrinsic as
+the node), seeded (``node.seed`` or ``--seed``), so a run is reproducible. Writes the
+estimates (base poses in the map, one per filter update) as a TUM trajectory
+``DIR/estimate.tum``; with ground truth (``--gt`` TUM file, else the bag's ground-truth topic
+when present) also the metrics of :mod:`mesh_mcl_ros.metrics` (Recall@4/2/1/0.5 m and mean
+error, ground truth interpolated at the estimate stamps) in ``DIR/metrics.json``, and with
+``--json`` on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import asdict, dataclass, field
+import json
+import logging
+from pathlib import Path
+import sys
+from typing import Optional
+
+import numpy as np
+from tqdm import tqdm
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import BagError, InputError
+from mesh_mcl_ros.localizer import build_localizer, Counters, Localizer
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BagRun:
+    """The estimates of one run: stamps ``(U,)`` s, base poses ``(U, 7)`` in the map."""
+
+    stamps: np.ndarray
+    poses: np.ndarray
+    converged: np.ndarray
+    model_latency_ms: np.ndarray
+    counters: Counters
+    clouds_rejected: int = 0
+    frames: dict = field(default_factory=dict)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser('localize-bag', help='run the localizer on a bag offline')
+    p.add_argument('bag', help='ROS 1 .bag file or ROS 2 bag directory (.mcap / .db3)')
+    p.add_argument('--model', required=True, help='exported model file (mesh-mcl export)')
+    p.add_argument('--mesh', required=True, help='the map: mesh / IFC file or a world name')
+    p.add_argument('--gt', help='ground truth TUM file (default: the ground-truth topic)')
+    p.add_argument('--out', default='results/localize_bag', help='output folder')
+    p.add_argument('--points-topic', default='/points')
+    p.add_argument('--odom-topic', default='/odom')
+    p.add_argument('--gt-topic', default='/ground_truth')
+    p.add_argument('--seed', type=int, default=None, help='random seed (default node.seed)')
+    p.add_argument('--config', help='YAML config (or ROS parameter file) on the defaults')
+    p.add_argument('--set', nargs='*', default=[], metavar='SECTION.KEY=VALUE')
+    p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
+    p.set_defaults(func=run)
+
+
+def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/points',
+             odom_topic: str = '/odom') -> BagRun:
+    """Feed a bag's odometry and clouds (log-time order) through ``localizer``.
+
+    Malformed clouds are counted and skipped, as in the node.
+
+    Raises:
+        BagError: the bag lacks the points or the odometry topic.
+    """
+    from mesh_mcl_ros.ros.bag_io import BagReader
+    from mesh_mcl_ros.ros.pointcloud2 import PointCloudError, read_xyz
+    from mesh_mcl_ros.ros.readers import odometry_from_msg, stamp_s
+
+    stamps, poses, converged, latency = [], [], [], []
+    rejected = 0
+    frames: dict[str, str] = {}
+    with BagReader(bag_path) as bag:
+        for topic in (points_topic, odom_topic):
+            if topic not in bag.topics:
+                raise BagError(f'bag {bag_path} has no topic {topic} (it has '
+                               f'{sorted(bag.topics)}); use --points-topic / --odom-topic')
+        total = bag.count(points_topic) + bag.count(odom_topic)
+        for m in tqdm(bag.messages([points_topic, odom_topic]), total=total,
+                      desc='localize-bag', unit='msg', file=sys.stderr):
+            msg = m.msg
+            if m.topic == odom_topic:
+                try:
+                    t, pose, frames['odom'], frames['base'] = odometry_from_msg(msg)
+                except InputError:
+                    continue
+                localizer.add_odometry(t, pose)
+                continue
+            try:
+                points = read_xyz(msg)
+            except PointCloudError as exc:
+                rejected += 1
+                log.warning('skipping a cloud at %.3f s: %s', m.log_time_ns / 1e9, exc)
+                continue
+            frames['lidar'] = str(msg.header.frame_id)
+            update = localizer.process(stamp_s(msg.header.stamp), points)
+            if update is not None:
+                stamps.append(update.stamp)
+                poses.append(update.pose)
+                converged.append(update.converged)
+                latency.append(update.model_latency_ms)
+    return BagRun(np.asarray(stamps, float), np.asarray(poses, float).reshape(-1, 7),
+                  np.asarray(converged, bool), np.asarray(latency, float),
+                  localizer.counters, rejected, frames)
+
+
+def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
+          radii_m: list[float]) -> dict:
+    """Metrics of the estimates against ground truth interpolated at their stamps (only
+    estimates inside the ground truth's time span count)."""
+    from mesh_mcl_ros.metrics import position_errors, summarize_errors
+
+    gt_stamps = np.asarray(gt_stamps, float)
+    inside = (result.stamps >= gt_stamps.min()) & (result.stamps <= gt_stamps.max())
+    if not inside.any():
+        raise InputError('no estimate lies within the ground truth time span; check that '
+                         'the ground truth and the bag use the same clock')
+    t = result.stamps[inside]
+    truth = np.stack([np.interp(t, gt_stamps, gt_poses[:, i]) for i in range(3)], axis=1)
+    errors = position_errors(result.poses[inside, :3], truth)
+    out = summarize_errors(errors, radii_m)
+    out['scored'] = int(inside.sum())
+    out['final_error_m'] = float(errors[-1])
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from mesh_mcl_ros.trajectories import Trajectory, write_tum
+
+    cfg = Config.load(args.config) if args.config else Config()
+    cfg.override(args.set)
+    cfg.node.model_file, cfg.node.mesh_file = args.model, args.mesh
+    seed = cfg.node.seed if args.seed is None else args.seed
+    localizer = build_localizer(cfg, np.random.default_rng(seed), log=log)
+    result = localize(args.bag, localizer, args.points_topic, args.odom_topic)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tum(out / 'estimate.tum', Trajectory(result.stamps, result.poses))
+    summary: dict = {
+        'bag': str(args.bag), 'updates': int(len(result.stamps)),
+        'counters': asdict(result.counters), 'clouds_rejected': result.clouds_rejected,
+        'frames': result.frames,
+        'converged_fraction': float(result.converged.mean()) if len(result.converged) else 0.0,
+        'model_latency_ms_p50': float(np.median(result.model_latency_ms))
+        if len(result.model_latency_ms) else None,
+        'trajectory': str(out / 'estimate.tum'), 'metrics': None,
+    }
+    gt = _ground_truth(args)
+    if gt is not None and len(result.stamps):
+        summary['metrics'] = score(result, gt[0], gt[1], cfg.eval.recall_radii_m)
+    cfg.dump(out / 'config.yaml')
+    (out / 'metrics.json').write_text(json.dumps(summary, indent=2) + '\n')
+    log.info('localize-bag: %d updates, metrics %s', len(result.stamps), summary['metrics'])
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write('\n')
+    return 0
+
+
+def _ground_truth(args: argparse.Namespace) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    from mesh_mcl_ros.ros.bag_io import BagReader, read_poses
+    from mesh_mcl_ros.trajectories import read_tum
+
+    if args.gt:
+        traj = read_tum(args.gt)
+        return traj.stamps, traj.poses
+    with BagReader(args.bag) as bag:
+        if args.gt_topic not in bag.topics:
+            log.info('no ground truth (no --gt, no %s in the bag): metrics skipped',
+                     args.gt_topic)
+            return None
+    return read_poses(args.bag, args.gt_topic)

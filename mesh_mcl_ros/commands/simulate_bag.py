@@ -1,0 +1,138 @@
+"""``mesh-mcl simulate-bag (--world NAME | --mesh FILE) --out BAG [--format mcap|sqlite3|ros1]
+[--duration S] [--as-built LEVEL] [--seed S]``: a simulated walk as a bag, the fixture of the
+node tests and the demo.
+
+The walk is planned on the map (``trajectories.generate_walk`` on the Building of the mesh);
+the scans are ray-cast in the as-built variant (``worlds.as_built``), so the map and the
+world differ as on a real site. Topics (``bag_io.Topics``):
+
+* ``/points``: XT32-like PointCloud2 (the sensor's full 64k-ray pattern,
+  ``lidar.get_pattern(full=True)``; PandarXT driver layout with per-point ``timestamp`` and
+  ``ring``) at ``--cloud-rate`` Hz, frame ``lidar``;
+* ``/odom``: nav_msgs/Odometry ``odom -> base_link`` at ``--odom-rate`` Hz from
+  ``trajectories.odometry_with_drift``, starting at the identity (body-frame twist from finite
+  differences);
+* ``/ground_truth``: PoseStamped of ``base_link`` in ``map`` at the odometry rate;
+* ``/tf`` (``--tf``): ``odom -> base_link`` and ``base_link -> lidar`` at the odometry rate.
+
+Base and LiDAR are related by ``node.lidar_extrinsic`` (the walk is of LiDAR poses). A whole
+revolution is cast from the pose at its stamp (no motion distortion). Clouds
+use integer multiples of the odometry period (``--odom-rate`` / ``--cloud-rate`` rounded).
+A 64k-point cloud is about 3 MB: 20 s at 10 Hz make a bag of roughly 0.5 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+import sys
+
+import numpy as np
+from tqdm import tqdm
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: First stamp of a simulated bag (a fixed epoch keeps bags reproducible), nanoseconds.
+SIM_START_NS = 1_700_000_000 * 1_000_000_000
+LIDAR_FRAME = 'lidar'
+BASE_FRAME = 'base_link'
+ODOM_FRAME = 'odom'
+MAP_FRAME = 'map'
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser('simulate-bag', help='simulate a walk with LiDAR and odometry as a bag')
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument('--world', help='a benchmark world name (mesh-mcl world list)')
+    src.add_argument('--mesh', help='a mesh / IFC file (the map)')
+    p.add_argument('--out', required=True,
+                   help='bag to write: a directory for mcap / sqlite3, a .bag file for ros1')
+    p.add_argument('--format', default='mcap', choices=['mcap', 'sqlite3', 'ros1'])
+    p.add_argument('--duration', type=float, default=20.0, help='walk duration, s')
+    p.add_argument('--as-built', default='none', help='as-built deviation: none, light, heavy')
+    p.add_argument('--seed', type=int, default=0, help='random seed (walk, noise, as-built)')
+    p.add_argument('--cloud-rate', type=float, default=10.0, help='PointCloud2 rate, Hz')
+    p.add_argument('--odom-rate', type=float, default=50.0, help='odometry rate, Hz')
+    p.add_argument('--tf', action='store_true', help='also write /tf')
+    p.add_argument('--config', help='YAML config file on top of the defaults')
+    p.add_argument('--set', nargs='*', default=[], metavar='SECTION.KEY=VALUE')
+    p.set_defaults(func=run)
+
+
+def body_twist(stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Body-frame twist ``(T, 6)`` [vx vy vz wx wy wz] (m/s, rad/s) of poses ``(T, 7)`` at
+    ``stamps`` ``(T,)`` s, from forward differences (the last repeats the previous)."""
+    out = np.zeros((len(stamps), 6))
+    if len(stamps) < 2:
+        return out
+    delta = geometry.relative(poses[:-1], poses[1:])
+    dt = np.diff(stamps)[:, None]
+    out[:-1, :3] = delta[:, :3] / dt
+    out[:-1, 3:] = geometry.rotation(delta).as_rotvec() / dt
+    out[-1] = out[-2]
+    return out
+
+
+def xt32_cloud(sim: object, pose: np.ndarray, stamp_s: float, rng: np.random.Generator):
+    """Ray-cast one revolution at LiDAR pose ``(7,)``: a packed XT32 PointCloud2 body with
+    per-point time (column / columns of one revolution after ``stamp_s``) and ring."""
+    from mesh_mcl_ros.ros.pointcloud2 import pack_xt32
+
+    pattern = sim.pattern
+    r = sim.ranges(np.asarray(pose, float).reshape(1, 7), rng)[0]
+    hit = np.flatnonzero(np.isfinite(r))
+    points = r[hit, None] * pattern.directions[hit]
+    column = hit // pattern.channels
+    times = stamp_s + column / (pattern.columns * pattern.rate_hz)
+    return pack_xt32(points, times, hit % pattern.channels)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+    from mesh_mcl_ros.mesh import Building, load_mesh, MeshMap
+    from mesh_mcl_ros.ros.bag_io import BagWriter, Topics
+    from mesh_mcl_ros.trajectories import generate_walk, odometry_with_drift
+    from mesh_mcl_ros.worlds import as_built, load_building_mesh
+
+    cfg = Config.load(args.config) if args.config else Config()
+    cfg.override(args.set)
+    if args.duration <= 0 or args.cloud_rate <= 0 or args.odom_rate < args.cloud_rate:
+        raise InputError('need --duration > 0 and --odom-rate >= --cloud-rate > 0')
+    rng = np.random.default_rng(args.seed)
+    map_mesh = load_building_mesh(args.world) if args.world else load_mesh(Path(args.mesh))
+    building = Building.from_mesh(map_mesh, cfg)
+    world_map = building.mesh_map if args.as_built == 'none' else \
+        MeshMap.from_trimesh(as_built(map_mesh, args.as_built, args.seed))
+    sim = LidarSimulator(world_map, get_pattern(cfg.sensor, full=True), cfg.noise)
+    walk = generate_walk(building, args.duration, args.odom_rate, rng)
+    drifted = odometry_with_drift(walk, rng)
+    extrinsic = np.asarray(cfg.node.lidar_extrinsic, float)
+    to_base = geometry.inverse(extrinsic)
+    gt_base = geometry.compose(walk.poses, to_base)
+    odom_base = geometry.compose(drifted.poses, to_base)
+    odom_base = geometry.compose(geometry.inverse(odom_base[0]), odom_base)
+    twist = body_twist(drifted.stamps, odom_base)
+    stamps_ns = SIM_START_NS + np.round((walk.stamps - walk.stamps[0]) * 1e9).astype(np.int64)
+    step = max(1, int(round(args.odom_rate / args.cloud_rate)))
+    topics = Topics()
+    n_clouds = 0
+    with BagWriter(args.out, args.format) as bag:
+        for k in tqdm(range(len(stamps_ns)), desc='simulate-bag', unit='odom', file=sys.stderr):
+            t = int(stamps_ns[k])
+            bag.write_odometry(topics.odom, t, ODOM_FRAME, BASE_FRAME, odom_base[k], twist[k])
+            bag.write_pose(topics.ground_truth, t, MAP_FRAME, gt_base[k])
+            if args.tf:
+                bag.write_tf(topics.tf, t, [(ODOM_FRAME, BASE_FRAME, odom_base[k]),
+                                            (BASE_FRAME, LIDAR_FRAME, extrinsic)])
+            if k % step == 0:
+                cloud = xt32_cloud(sim, walk.poses[k], t / 1e9, rng)
+                bag.write_cloud(topics.points, t, LIDAR_FRAME, cloud)
+                n_clouds += 1
+    log.info('wrote %s (%s): %d clouds, %d odometry and ground-truth messages, %.1f s',
+             args.out, args.format, n_clouds, len(stamps_ns), walk.stamps[-1] - walk.stamps[0])
+    return 0

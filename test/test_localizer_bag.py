@@ -1,0 +1,76 @@
+"""``localize-bag``'s pipeline on a bag: accurate with an exact source, and deterministic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_localizer import cloud, EXTRINSIC, odom_of, OracleSource, small_config, \
+    uniform_sampler, walk
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.commands.localize_bag import localize, score
+from mesh_mcl_ros.errors import BagError
+from mesh_mcl_ros.localizer import build_localizer
+from mesh_mcl_ros.ros import bag_io, pointcloud2 as pc2
+
+NS = 1_000_000_000
+
+
+def write_walk_bag(path, fmt, rng, duration_s=20.0):
+    stamps, base = walk(duration_s)
+    odom = odom_of(base)
+    with bag_io.BagWriter(path, fmt) as bag:
+        for i, t in enumerate(stamps):
+            t_ns = round(t * NS)
+            bag.write_odometry('/odom', t_ns, 'odom', 'base_link', odom[i])
+            bag.write_pose('/ground_truth', t_ns, 'map', base[i])
+            if i % 5 == 0:
+                pts = cloud(rng, 300)
+                packed = pc2.pack_xt32(pts, np.full(len(pts), t), np.zeros(len(pts)))
+                bag.write_cloud('/points', t_ns + 4_000_000, 'lidar', packed)
+        # a malformed cloud is skipped, not fatal
+        bad = pc2.pack_xt32(pts, np.full(len(pts), t), np.zeros(len(pts)))
+        bad.data = bad.data[:10]
+        bag.write_cloud('/points', round(stamps[-1] * NS) + 1, 'lidar', bad)
+    return stamps, base
+
+
+def _run(path, stamps, base, seed=0):
+    src = OracleSource(stamps, geometry.compose(base, EXTRINSIC)[:, :3])
+    loc = build_localizer(small_config(), np.random.default_rng(seed), source=src,
+                          init_sampler=uniform_sampler)
+    src.clock = lambda: loc.current_stamp
+    return localize(path, loc)
+
+
+@pytest.mark.parametrize('fmt', ['mcap', 'ros1'])
+def test_localize_bag_tracks_the_ground_truth(fmt, tmp_path, rng):
+    path = tmp_path / ('walk.bag' if fmt == 'ros1' else 'walk')
+    stamps, base = write_walk_bag(path, fmt, rng)
+    result = _run(path, stamps, base)
+    assert result.clouds_rejected == 1 and result.counters.clouds == 200
+    assert 15 <= len(result.stamps) <= 21            # ~1 Hz (max_update_rate_hz)
+    assert result.frames == {'odom': 'odom', 'base': 'base_link', 'lidar': 'lidar'}
+    gt_t, gt_p = bag_io.read_poses(path, '/ground_truth')
+    metrics = score(result, gt_t, gt_p, [4.0, 2.0, 1.0, 0.5])
+    assert metrics['recall@1'] >= 0.7 and metrics['final_error_m'] < 0.5
+    assert metrics['scored'] == len(result.stamps) and result.converged[-1]
+
+
+def test_localize_bag_is_deterministic(tmp_path, rng):
+    path = tmp_path / 'walk'
+    stamps, base = write_walk_bag(path, 'mcap', rng, duration_s=6.0)
+    a, b = _run(path, stamps, base), _run(path, stamps, base)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    c = _run(path, stamps, base, seed=1)
+    assert not np.array_equal(a.poses, c.poses)
+
+
+def test_localize_bag_needs_its_topics(tmp_path, rng):
+    path = tmp_path / 'walk'
+    stamps, base = write_walk_bag(path, 'mcap', rng, duration_s=1.0)
+    src = OracleSource(stamps, base[:, :3], clock=lambda: 0.0)
+    loc = build_localizer(small_config(), np.random.default_rng(0), source=src,
+                          init_sampler=uniform_sampler)
+    with pytest.raises(BagError, match='--points-topic'):
+        localize(path, loc, points_topic='/hesai/pandar')
