@@ -26,8 +26,10 @@ Neighbourhoods use ``distance <= eps``, as in sklearn.
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial.distance import cdist
 from scipy.spatial import cKDTree
 
 #: Label of points in no cluster (sklearn's convention).
@@ -39,6 +41,19 @@ _CELL_SHRINK = 1.0 - 1e-9
 _REACH = 4
 #: Largest padded grid (cells) for which cell look-ups use a dense table (else binary search).
 _DENSE_MAX_CELLS = 4_000_000
+#: ... and at most this many cells per point (a sparse cloud searches its sorted keys).
+_DENSE_MAX_RATIO = 64
+#: With at most this many touching-cell components, component pairs are pre-selected by their
+#: bounding boxes (else by gathering the cells within reach).
+_BBOX_MAX_COMPONENTS = 16
+#: Grids up to this many cells find touching core cells with ``ndimage.label`` (else a sparse
+#: graph).
+_LABEL_MAX_CELLS = 500_000
+#: Below this many (cell, offset) look-ups the reachable-cell counts are gathered directly,
+#: without the super-cell bound first.
+_DIRECT_GATHER = 100_000
+#: Exact ball counts by brute force up to this many point pairs (else a KD-tree).
+_BRUTE_FORCE_PAIRS = 100_000
 #: Exact reachable-cell counts are gathered for at most this many (cell, offset) pairs; past
 #: it the undecided points go straight to the KD-tree.
 _MAX_GATHER = 2_000_000
@@ -93,7 +108,7 @@ class _Grid:
         self.cell_of = self.cell_of.reshape(-1)
         size = int(np.prod(self.dims))
         self.table = None
-        if size <= _DENSE_MAX_CELLS:
+        if size <= min(_DENSE_MAX_CELLS, _DENSE_MAX_RATIO * len(x)):
             self.table = np.full(size, -1, np.int64)
             self.table[self.keys] = np.arange(len(self.keys))
 
@@ -115,26 +130,27 @@ class _Grid:
         super-cells of ``2 R + 1`` cells a side (the reach overlaps at most 2 per axis)."""
         w = 2 * _REACH + 1
         cell_ijk = np.stack(np.unravel_index(self.keys[cells], tuple(self.dims)), axis=1)
-        sup = self.ijk // w
-        sdims = tuple(sup.max(axis=0) + 2)
-        skeys, scounts = np.unique(np.ravel_multi_index(sup.T, sdims), return_counts=True)
+        sdims = tuple(self.dims // w + 2)
+        scounts = np.bincount(np.ravel_multi_index((self.ijk // w).T, sdims),
+                              minlength=int(np.prod(sdims)))
         lo, hi = (cell_ijk - _REACH) // w, (cell_ijk + _REACH) // w
         total = np.zeros(len(cells), np.int64)
         for corner in np.ndindex(2, 2, 2):
             pick = np.array(corner, bool)
             valid = np.all(~pick | (hi != lo), axis=1)   # a repeated super-cell: count once
-            k = np.ravel_multi_index(np.where(pick, hi, lo).T, sdims)
-            i = np.minimum(np.searchsorted(skeys, k), len(skeys) - 1)
-            total += np.where(valid & (skeys[i] == k), scounts[i], 0)
+            total += np.where(valid, scounts[np.ravel_multi_index(np.where(pick, hi, lo).T,
+                                                                  sdims)], 0)
         return total
 
 
 def _core_mask(grid: _Grid, x: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     """``(N,)`` bool: at least min_samples points (itself included) within eps."""
-    all_cells = np.arange(len(grid.keys))
-    sure = grid.block_counts(all_cells, _ADJ_OFFSETS) >= min_samples
-    cells = all_cells[~sure]
-    cells = cells[grid.super_block_counts(cells) >= min_samples]
+    cells = np.arange(len(grid.keys))
+    if len(cells) * len(_REACH_OFFSETS) > _DIRECT_GATHER:
+        cells = cells[grid.super_block_counts(cells) >= min_samples]
+    sure = np.zeros(len(grid.keys), bool)
+    sure[cells] = grid.block_counts(cells, _ADJ_OFFSETS) >= min_samples
+    cells = cells[~sure[cells]]
     if 0 < len(cells) and len(cells) * len(_REACH_OFFSETS) <= _MAX_GATHER:
         reach = grid.block_counts(cells, _ADJ_OFFSETS) \
             + grid.block_counts(cells, _REACH_OFFSETS)
@@ -144,9 +160,15 @@ def _core_mask(grid: _Grid, x: np.ndarray, eps: float, min_samples: int) -> np.n
         undecided = np.zeros(len(grid.keys), bool)
         undecided[cells] = True
         idx = np.flatnonzero(undecided[grid.cell_of])
-        counts = cKDTree(x).query_ball_point(x[idx], eps, return_length=True)
-        core[idx] = np.asarray(counts) >= min_samples
+        core[idx] = _ball_counts(x, idx, eps) >= min_samples
     return core
+
+
+def _ball_counts(x: np.ndarray, idx: np.ndarray, eps: float) -> np.ndarray:
+    """Exact ``(len(idx),)`` number of points within eps of the points ``idx``."""
+    if len(idx) * len(x) <= _BRUTE_FORCE_PAIRS:
+        return (cdist(x[idx], x, 'sqeuclidean') <= eps * eps).sum(axis=1)
+    return np.asarray(cKDTree(x).query_ball_point(x[idx], eps, return_length=True))
 
 
 def _cluster_cells(grid: _Grid, x: np.ndarray, core: np.ndarray, eps: float) -> np.ndarray:
@@ -156,39 +178,62 @@ def _cluster_cells(grid: _Grid, x: np.ndarray, core: np.ndarray, eps: float) -> 
     cells = np.unique(grid.cell_of[core])
     is_core_cell = np.zeros(m, bool)
     is_core_cell[cells] = True
-    # adjacent core cells are always connected
+    comp = _adjacent_components(grid, cells, is_core_cell)
+    comp = _join_components_within_reach(grid, x, core, cells, is_core_cell, comp, eps)
+    # a cluster's number: rank of its lowest core-point index (core points in index order:
+    # the first occurrence of each component)
+    core_comp = comp[grid.cell_of[np.flatnonzero(core)]]
+    used, first = np.unique(core_comp, return_index=True)
+    rank = np.full(int(comp.max()) + 1, NOISE, np.int64)
+    rank[used[np.argsort(first)]] = np.arange(len(used))
+    cell_label = np.full(m, NOISE, np.int64)
+    cell_label[cells] = rank[comp[cells]]
+    return cell_label
+
+
+def _adjacent_components(grid: _Grid, cells: np.ndarray, is_core_cell: np.ndarray
+                         ) -> np.ndarray:
+    """``(M,)`` component id of every cell: core cells that touch (3 x 3 x 3 block) share one,
+    every other cell has its own."""
+    m = len(grid.keys)
+    if np.prod(grid.dims) <= _LABEL_MAX_CELLS:
+        mask = np.zeros(int(np.prod(grid.dims)), bool)
+        mask[grid.keys[cells]] = True
+        lab, _ = ndimage.label(mask.reshape(tuple(grid.dims)), structure=np.ones((3, 3, 3)))
+        comp = m + np.arange(m)            # non-core cells: singletons after the labels
+        comp[cells] = lab.reshape(-1)[grid.keys[cells]] - 1
+        return comp
     nb = grid.neighbours(cells, _ADJ_OFFSETS)
     rows = np.broadcast_to(cells[:, None], nb.shape)
     keep = (nb >= 0) & is_core_cell[np.maximum(nb, 0)]
     graph = coo_matrix((np.ones(keep.sum(), np.int8), (rows[keep], nb[keep])), shape=(m, m))
-    _, comp = connected_components(graph, directed=False)
-    comp = _join_components_within_reach(grid, x, core, cells, is_core_cell, comp, eps)
-    # a cluster's number: rank of its lowest core-point index
-    core_idx = np.flatnonzero(core)
-    first = np.full(m, np.iinfo(np.int64).max)
-    np.minimum.at(first, comp[grid.cell_of[core_idx]], core_idx)
-    used = np.unique(comp[cells])
-    rank = np.full(m, NOISE, np.int64)
-    rank[used[np.argsort(first[used])]] = np.arange(len(used))
-    cell_label = np.full(m, NOISE, np.int64)
-    cell_label[cells] = rank[comp[cells]]
-    return cell_label
+    return connected_components(graph, directed=False)[1]
 
 
 def _join_components_within_reach(grid: _Grid, x: np.ndarray, core: np.ndarray,
                                   cells: np.ndarray, is_core_cell: np.ndarray,
                                   comp: np.ndarray, eps: float) -> np.ndarray:
     """Merge components ``comp`` (per cell) that have core points within eps of each other."""
-    if len(np.unique(comp[cells])) == 1:
+    used = np.unique(comp[cells])
+    if len(used) == 1:
         return comp
-    nb = grid.neighbours(cells, _REACH_OFFSETS)
-    ci = np.broadcast_to(comp[cells][:, None], nb.shape)
-    cj = comp[np.maximum(nb, 0)]
-    keep = (nb >= 0) & is_core_cell[np.maximum(nb, 0)] & (ci < cj)
-    if not keep.any():
-        return comp
-    pairs = np.unique(np.stack([ci[keep], cj[keep]], axis=1), axis=0)
     core_comp = np.where(core, comp[grid.cell_of], -1)
+    if len(used) <= _BBOX_MAX_COMPONENTS:
+        # few components: only those whose core bounding boxes come within eps can touch
+        lo = np.array([x[core_comp == c].min(axis=0) for c in used])
+        hi = np.array([x[core_comp == c].max(axis=0) for c in used])
+        gap = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :])
+        near = np.all(gap <= eps, axis=2) & (used[:, None] < used[None, :])
+        a, b = np.nonzero(near)
+        pairs = np.stack([used[a], used[b]], axis=1)
+    else:
+        nb = grid.neighbours(cells, _REACH_OFFSETS)
+        ci = np.broadcast_to(comp[cells][:, None], nb.shape)
+        cj = comp[np.maximum(nb, 0)]
+        keep = (nb >= 0) & is_core_cell[np.maximum(nb, 0)] & (ci < cj)
+        pairs = np.unique(np.stack([ci[keep], cj[keep]], axis=1), axis=0)
+    if len(pairs) == 0:
+        return comp
     parent = np.arange(comp.max() + 1)
 
     def find(c: int) -> int:
