@@ -1,6 +1,7 @@
 """mesh.loading and mesh.scene: formats, clear errors, IFC, the ray-casting map."""
 
 import hashlib
+import pickle
 import time
 import zipfile
 
@@ -103,6 +104,14 @@ def test_cast_distances_and_misses():
     np.testing.assert_allclose(m.cast(origins, dirs), [7, 3, 6, 2, 1], atol=1e-5)
     outside = m.cast(np.array([[20.0, 0, 0]]), np.array([[1.0, 0, 0]]))
     assert np.isinf(outside).all()
+
+
+def test_meshmap_pickles_for_worker_processes():
+    m = MeshMap.from_trimesh(box((0, 0, 0), (10, 8, 3)))
+    back = pickle.loads(pickle.dumps(m))
+    assert back.fingerprint == m.fingerprint
+    np.testing.assert_allclose(back.cast(np.array([[3.0, 2.0, 1.0]]), np.array([[1.0, 0, 0]])),
+                               [7.0], atol=1e-5)
 
 
 def test_cast_keeps_precision_far_from_origin():

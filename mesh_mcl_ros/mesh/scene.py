@@ -44,10 +44,23 @@ class MeshMap:
         normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         norm = np.linalg.norm(normals, axis=1, keepdims=True)
         self.face_normals = np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
+        self._build_scene()
+
+    def _build_scene(self) -> None:
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
             o3d.core.Tensor((self.vertices - self.offset).astype(np.float32)),
             o3d.core.Tensor(self.faces.astype(np.uint32)))
+
+    def __getstate__(self) -> dict:
+        """Pickles without the Open3D scene (DataLoader workers, multiprocessing spawn)."""
+        state = self.__dict__.copy()
+        del state['_scene']
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._build_scene()
 
     @classmethod
     def from_trimesh(cls, mesh: trimesh.Trimesh) -> MeshMap:
