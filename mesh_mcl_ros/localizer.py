@@ -409,7 +409,8 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
 
     Without injections it loads ``node.mesh_file`` into a Building (initial particles from its
     pose sampler, as the training poses) and ``node.model_file`` as the observation model,
-    checked against the mesh fingerprint. ``rng`` defaults to ``default_rng(node.seed)``.
+    checked against the mesh fingerprint; ``config.preprocess`` then becomes the model's own
+    (the one it was trained with). ``rng`` defaults to ``default_rng(node.seed)``.
     """
     rng = rng if rng is not None else np.random.default_rng(config.node.seed)
     if source is None or init_sampler is None:
@@ -424,6 +425,12 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
                               'model file (mesh-mcl export)')
         source = ObservationModel.load(config.node.model_file,
                                        mesh_fingerprint=building.mesh_map.fingerprint)
+        # the model file carries the preprocessing it was trained with; use it
+        trained = getattr(source, 'config', None)
+        if trained is not None and trained.preprocess != config.preprocess:
+            (log or logging.getLogger(__name__)).info(
+                f'using the preprocessing of {config.node.model_file}: {trained.preprocess}')
+            config.preprocess = dataclasses.replace(trained.preprocess)
     return Localizer(config, source, init_sampler, rng, log=log)
 
 

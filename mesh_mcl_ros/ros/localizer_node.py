@@ -116,6 +116,7 @@ class LocalizerNode(Node):
 
     # ------------------------------------------------------------------ callbacks (fast)
     def _on_points(self, msg: PointCloud2) -> None:
+        t_received = time.perf_counter()
         self.counters.clouds_received += 1
         try:
             points = read_xyz(msg)
@@ -133,7 +134,7 @@ class LocalizerNode(Node):
         with self._cond:
             if self._slot is not None:
                 self.counters.dropped_queue += 1
-            self._slot = (stamp, points, time.perf_counter())
+            self._slot = (stamp, points, t_received)
             self._cond.notify()
 
     def _on_odom(self, msg: Odometry) -> None:
