@@ -13,7 +13,7 @@ only lie in cells at most 4 cells away (:data:`_REACH_OFFSETS`).
   >= min_samples points has only core points; one whose reachable cells hold fewer has none
   (bounded first by super-cells, then exactly); only the points left are counted with a
   KD-tree (lengths only).
-* Clusters: core cells that are adjacent are connected (vectorised connected components);
+* Clusters: core cells that are adjacent are connected (vectorised label propagation);
   components that come within reach of each other are joined when a KD-tree finds a pair of
   their core points within eps.
 * Numbering and border points follow sklearn exactly: clusters are numbered in the order of
@@ -26,9 +26,6 @@ Neighbourhoods use ``distance <= eps``, as in sklearn.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial.distance import cdist
 from scipy.spatial import cKDTree
 
@@ -46,9 +43,6 @@ _DENSE_MAX_RATIO = 64
 #: With at most this many touching-cell components, component pairs are pre-selected by their
 #: bounding boxes (else by gathering the cells within reach).
 _BBOX_MAX_COMPONENTS = 16
-#: Grids up to this many cells find touching core cells with ``ndimage.label`` (else a sparse
-#: graph).
-_LABEL_MAX_CELLS = 500_000
 #: Below this many (cell, offset) look-ups the reachable-cell counts are gathered directly,
 #: without the super-cell bound first.
 _DIRECT_GATHER = 100_000
@@ -193,21 +187,27 @@ def _cluster_cells(grid: _Grid, x: np.ndarray, core: np.ndarray, eps: float) -> 
 
 def _adjacent_components(grid: _Grid, cells: np.ndarray, is_core_cell: np.ndarray
                          ) -> np.ndarray:
-    """``(M,)`` component id of every cell: core cells that touch (3 x 3 x 3 block) share one,
-    every other cell has its own."""
+    """``(M,)`` component id of every cell: core cells that touch (3 x 3 x 3 block) get the
+    lowest index among their component's cells, every other cell its own index.
+
+    Minimum-label propagation over the touching core cells with pointer jumping (a few
+    vectorised rounds; no graph object)."""
     m = len(grid.keys)
-    if np.prod(grid.dims) <= _LABEL_MAX_CELLS:
-        mask = np.zeros(int(np.prod(grid.dims)), bool)
-        mask[grid.keys[cells]] = True
-        lab, _ = ndimage.label(mask.reshape(tuple(grid.dims)), structure=np.ones((3, 3, 3)))
-        comp = m + np.arange(m)            # non-core cells: singletons after the labels
-        comp[cells] = lab.reshape(-1)[grid.keys[cells]] - 1
-        return comp
+    local = np.full(m, -1, np.int64)
+    local[cells] = np.arange(len(cells))
     nb = grid.neighbours(cells, _ADJ_OFFSETS)
-    rows = np.broadcast_to(cells[:, None], nb.shape)
-    keep = (nb >= 0) & is_core_cell[np.maximum(nb, 0)]
-    graph = coo_matrix((np.ones(keep.sum(), np.int8), (rows[keep], nb[keep])), shape=(m, m))
-    return connected_components(graph, directed=False)[1]
+    nb = np.where(nb >= 0, local[np.maximum(nb, 0)], -1)    # -1: empty or not core
+    nb = np.where(nb >= 0, nb, np.arange(len(cells))[:, None])
+    lab = np.arange(len(cells))
+    while True:
+        new = lab[nb].min(axis=1)
+        new = new[new]
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    comp = np.arange(m)
+    comp[cells] = cells[lab]
+    return comp
 
 
 def _join_components_within_reach(grid: _Grid, x: np.ndarray, core: np.ndarray,
@@ -265,8 +265,11 @@ def _label_border_points(x: np.ndarray, core: np.ndarray, labels: np.ndarray,
         if len(todo) == 0:
             return
         members = x[core & (labels == c)]
-        dist, _ = cKDTree(members).query(x[todo], k=1,
-                                         distance_upper_bound=eps * (1.0 + 1e-12))
-        hit = dist <= eps
+        if len(todo) * len(members) <= _BRUTE_FORCE_PAIRS:
+            hit = np.any(cdist(x[todo], members, 'sqeuclidean') <= eps * eps, axis=1)
+        else:
+            dist, _ = cKDTree(members).query(x[todo], k=1,
+                                             distance_upper_bound=eps * (1.0 + 1e-12))
+            hit = dist <= eps
         labels[todo[hit]] = c
         todo = todo[~hit]

@@ -1,0 +1,184 @@
+"""``filter`` benchmark group: the MCL step without the model, and a ScanContext query.
+
+* ``filter_step_ms_p50``: median wall time of ``ParticleFilter.step`` (motion, Eq. 4 weights
+  including the MoG log-likelihood, systematic resampling, injection, DBSCAN estimate) with
+  N = 1000 over a global-localization run in the ``hall`` world: particles start from the pose
+  sampler, the synthetic MoG has a mode at the truth and 3 decoys (so the run covers the
+  spread-out, multi-modal and converged phases); the MoGs are made beforehand (the model is
+  not timed). ``_global`` / ``_converged`` split the steps by ``Estimate.converged``.
+* ``filter_step_ms_p50_n100k``: the same with N = 100,000 (``filter.dbscan_min_samples`` kept
+  at its configured 100).
+* ``filter_part_*_ms_p50``: the parts of the N = 1000 step; ``dbscan_sklearn_ms_p50`` vs
+  ``dbscan_grid_ms_p50`` on the same converged particle set, side by side.
+* ``scancontext_query_ms_p50``: one query (descriptor of a 4096-point scan, ring-key KD-tree,
+  10 candidates x 60 shifts) against a database of ``eval.scancontext_db_size`` scans simulated
+  in ``hall`` (``--quick``: 200 scans).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import statistics
+import time
+
+import numpy as np
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.bench.timing import median_ms
+from mesh_mcl_ros.config import Config
+
+log = logging.getLogger(__name__)
+
+#: World the benchmark runs in, and the walk: metres per step (1 Hz) and heading change.
+WORLD = 'hall'
+STEP_M = 0.6
+TURN_RAD = 0.08
+#: Synthetic MoG: std-devs [xy, z] (m), noise on the true mode (m), decoys and weights.
+MOG_SIGMAS = (0.5, 0.2)
+MOG_MEAN_NOISE_M = 0.15
+DECOY_WEIGHTS = (0.3, 0.2, 0.2)
+TRUE_WEIGHT = 0.3
+
+
+def _building(cfg: Config):
+    from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.worlds import build_world
+
+    return Building.from_mesh(build_world(WORLD), cfg)
+
+
+def _walk(building, steps: int, rng: np.random.Generator) -> np.ndarray:
+    """(steps, 7) poses: forward STEP_M per step, turning, reflected at the floor's x-y box."""
+    lo = building.floor_points[:, :2].min(axis=0) + 1.0
+    hi = building.floor_points[:, :2].max(axis=0) - 1.0
+    pose = building.sampler.sample(1, rng)[0]
+    yaw = geometry.yaw_of(pose[3:])
+    out = []
+    for _ in range(steps):
+        out.append(pose.copy())
+        yaw += TURN_RAD
+        nxt = pose[:2] + STEP_M * np.array([np.cos(yaw), np.sin(yaw)])
+        if np.any(nxt < lo) or np.any(nxt > hi):
+            yaw += np.pi
+            nxt = pose[:2] + STEP_M * np.array([np.cos(yaw), np.sin(yaw)])
+        pose[:2] = nxt
+        pose[3:] = geometry.quat_from_yaw(yaw)
+    return np.array(out)
+
+
+def _mogs(building, traj: np.ndarray, rng: np.random.Generator) -> list:
+    from mesh_mcl_ros.model.mog import MoG
+
+    out = []
+    for pose in traj:
+        decoys = building.sampler.sample(len(DECOY_WEIGHTS), rng)[:, :3]
+        means = np.vstack([pose[:3] + rng.normal(0.0, MOG_MEAN_NOISE_M, 3), decoys])
+        out.append(MoG(means, np.tile(MOG_SIGMAS, (len(means), 1)),
+                       [TRUE_WEIGHT, *DECOY_WEIGHTS]))
+    return out
+
+
+def _run_filter(cfg: Config, building, steps: int, seed: int) -> tuple[list, list, object]:
+    """Time every step of one run: (ms per step, converged flag per step, the filter)."""
+    from mesh_mcl_ros.filter import ParticleFilter
+
+    rng = np.random.default_rng(seed)
+    traj = _walk(building, steps, rng)
+    mogs = _mogs(building, traj, rng)
+    pf = ParticleFilter(cfg.filter, cfg.motion, building.sampler.sample, rng)
+    times, converged = [], []
+    for t in range(steps):
+        delta = geometry.IDENTITY if t == 0 else geometry.relative(traj[t - 1], traj[t])
+        t0 = time.perf_counter()
+        est = pf.step(delta, 0.0 if t == 0 else 1.0, mogs[t])
+        times.append((time.perf_counter() - t0) * 1e3)
+        converged.append(est.converged)
+    err = float(np.linalg.norm(est.position - traj[-1, :3]))
+    log.info('filter N=%d: final error %.2f m, converged %s', cfg.filter.num_particles, err,
+             est.converged)
+    return times, converged, pf
+
+
+def _median(values: list[float]) -> float | None:
+    return float(statistics.median(values)) if values else None
+
+
+def _parts(cfg: Config, pf, mog, repeats: int) -> dict[str, float]:
+    """Median ms of each part of one step, on a copy of the filter's current state."""
+    from sklearn.cluster import DBSCAN
+
+    from mesh_mcl_ros.filter.dbscan import dbscan
+
+    state = (pf.particles.copy(), pf.weights.copy())
+    delta = geometry.make_pose([STEP_M, 0.0, 0.0], geometry.quat_from_yaw(TURN_RAD))
+
+    def reset() -> None:
+        pf.particles, pf.weights = state[0].copy(), state[1].copy()
+
+    def weigh_resample_inject() -> None:
+        reset()
+        pf.update(mog)
+        pf.resample()
+        pf.inject(mog)
+
+    positions = state[0][:, :3]
+    eps, ms = cfg.filter.dbscan_eps_m, cfg.filter.dbscan_min_samples
+    out = {
+        'filter_part_motion_ms_p50': median_ms(lambda: pf.predict(delta, 1.0), repeats),
+        'filter_part_weigh_resample_inject_ms_p50': median_ms(weigh_resample_inject, repeats),
+    }
+    reset()
+    out['filter_part_estimate_ms_p50'] = median_ms(pf.estimate, repeats)
+    out['dbscan_grid_ms_p50'] = median_ms(lambda: dbscan(positions, eps, ms), repeats)
+    out['dbscan_sklearn_ms_p50'] = median_ms(
+        lambda: DBSCAN(eps=eps, min_samples=ms).fit(positions), repeats)
+    reset()
+    return out
+
+
+def _scancontext_query(cfg: Config, building, quick: bool) -> dict[str, float]:
+    from mesh_mcl_ros.baselines import ScanContextBaseline
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    ev = dataclasses.replace(cfg.eval, scancontext_db_size=200 if quick
+                             else cfg.eval.scancontext_db_size)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    rng = np.random.default_rng(3)
+    t0 = time.perf_counter()
+    db = ScanContextBaseline.build(building.sampler, sim, cfg.preprocess, ev, rng)
+    build_s = time.perf_counter() - t0
+    queries = sim.scan_batch(building.sampler.sample(20, rng), rng, cfg.preprocess)
+    times = []
+    for q in queries:
+        t0 = time.perf_counter()
+        db.predict(q)   # a fresh scan each time: no cached match
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {'scancontext_query_ms_p50': float(statistics.median(times)),
+            'scancontext_db_size': len(db), 'scancontext_db_build_s': build_s}
+
+
+def run(quick: bool) -> dict:
+    cfg = Config()
+    building = _building(cfg)
+    steps = 20 if quick else 60
+    times, converged, pf = [], [], None
+    for seed in range(1 if quick else 3):
+        t, c, pf = _run_filter(cfg, building, steps, seed)
+        times += t[1:]          # the first step also pays one-off imports and caches
+        converged += c[1:]
+    out = {
+        'filter_step_ms_p50': _median(times),
+        'filter_step_ms_p90': float(np.percentile(times, 90)),
+        'filter_step_ms_p50_global': _median([t for t, c in zip(times, converged) if not c]),
+        'filter_step_ms_p50_converged': _median([t for t, c in zip(times, converged) if c]),
+        'filter_converged_fraction': float(np.mean(converged)),
+    }
+    mog = _mogs(building, pf.particles[:1], np.random.default_rng(9))[0]
+    out.update(_parts(cfg, pf, mog, 10 if quick else 30))
+    big = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter,
+                                                              num_particles=100_000))
+    t_big, _, _ = _run_filter(big, building, 4 if quick else 12, 0)
+    out['filter_step_ms_p50_n100k'] = _median(t_big[1:])
+    out.update(_scancontext_query(cfg, building, quick))
+    return out
