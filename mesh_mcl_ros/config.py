@@ -84,6 +84,9 @@ class FloorConfig:
     #: floor points a storey must hold (stairs and ramps spread thinly and are left out).
     storey_bin_m: float = 0.2
     storey_min_fraction: float = 0.05
+    #: Keep only floor points from which at least this many of 4 horizontal probe rays hit a
+    #: surface (0: off, the paper's rule; 4 drops open ground outside, e.g. under IFC eaves).
+    min_enclosing_hits: int = 0
 
 
 @dataclass

@@ -174,3 +174,20 @@ def test_building_bundle(rng):
     above = b.mesh_map.cast(poses[:, :3], np.tile([0.0, 0.0, 1.0], (500, 1)))
     below = b.mesh_map.cast(poses[:, :3], np.tile([0.0, 0.0, -1.0], (500, 1)))
     assert np.all(above > 0.05) and np.all(below >= 0.3 - 1e-4) and np.all(below <= 1.8 + 1e-4)
+
+
+def test_enclosing_hits_drop_ground_under_eaves():
+    """A 6 m x 6 m room whose roof overhangs by 2 m on terrain: the 2-10 m rule accepts the
+    ground under the eaves; requiring all 4 probe rays to hit keeps the room only."""
+    parts = [box((-10, -10, -0.5), (16, 16, 0)), box((-2, -2, 3.0), (8, 8, 3.2)),
+             box((-0.2, -0.2, 0), (0, 6.2, 3)), box((6, -0.2, 0), (6.2, 6.2, 3)),
+             box((0, -0.2, 0), (6, 0, 3)), box((0, 6, 0), (6, 6.2, 3))]
+    m = MeshMap.from_trimesh(trimesh.util.concatenate(parts))
+
+    def inside(p):
+        return (p[:, 0] > 0) & (p[:, 0] < 6) & (p[:, 1] > 0) & (p[:, 1] < 6)
+
+    plain = extract_floors(m, FloorConfig())
+    assert abs((~inside(plain)).sum() / 100 - (100 - 6.4 ** 2)) < 2  # the eaves band
+    enclosed = extract_floors(m, FloorConfig(min_enclosing_hits=4))
+    assert inside(enclosed).all() and len(enclosed) == 60 * 60

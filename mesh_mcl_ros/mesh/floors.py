@@ -29,6 +29,10 @@ higher) or under a stair step. "Inside" is any of three pieces of evidence, beca
 
 This needs outward normals (single-surface reality meshes: normals facing the rooms); turn it
 off for meshes with random winding.
+
+``cfg.min_enclosing_hits`` (default 0: off, the paper's rule) keeps only floor points from which
+at least that many of the probe rays hit a surface. With 4 it drops open ground outside a
+building that the 2-10 m rule accepts under an IFC model's roof eaves.
 """
 
 from __future__ import annotations
@@ -147,24 +151,39 @@ def _floors_of_lines(mesh_map: MeshMap, xy: np.ndarray, z0: float, cfg: FloorCon
         ok &= standable & ~has_down & ~next_up
     pts = np.column_stack([xy[g_ray[ok]], g_top[ok]])
     clearance = clearance[ok]
-    if cfg.check_normals and len(pts):
-        free = ~inside_solid(mesh_map, pts + np.array([0.0, 0.0, PROBE_HEIGHT_M]))
-        pts, clearance = pts[free], clearance[free]
+    if (cfg.check_normals or cfg.min_enclosing_hits > 0) and len(pts):
+        back, front = probe_hits(mesh_map, pts + np.array([0.0, 0.0, PROBE_HEIGHT_M]))
+        keep = back + front >= cfg.min_enclosing_hits
+        if cfg.check_normals:
+            keep &= ~(back > front)
+        pts, clearance = pts[keep], clearance[keep]
     return pts, clearance
 
 
-def inside_solid(mesh_map: MeshMap, points: np.ndarray) -> np.ndarray:
-    """``(P,)`` bool: which points ``(P, 3)`` lie inside a solid of an outward-oriented mesh,
-    by a vote of horizontal rays (see module docstring)."""
+def probe_hits(mesh_map: MeshMap, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cast :data:`PROBE_DIRECTIONS` horizontal rays from each point ``(P, 3)``.
+
+    Returns:
+        ``back (P,)`` and ``front (P,)`` int: how many rays first hit the back of a face
+        (normal along the ray) or its front; the rest hit nothing.
+    """
     angles = np.deg2rad(PROBE_START_DEG) + 2 * np.pi * np.arange(PROBE_DIRECTIONS) \
         / PROBE_DIRECTIONS
     dirs = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(PROBE_DIRECTIONS)])
-    origins = np.repeat(points, PROBE_DIRECTIONS, axis=0)
-    t, normals = mesh_map.cast_with_normals(origins, np.tile(dirs, (len(points), 1)))
-    facing = np.einsum('ij,ij->i', normals, np.tile(dirs, (len(points), 1)))
+    all_dirs = np.tile(dirs, (len(points), 1))
+    t, normals = mesh_map.cast_with_normals(np.repeat(points, PROBE_DIRECTIONS, axis=0),
+                                            all_dirs)
+    facing = np.einsum('ij,ij->i', normals, all_dirs)
     hit = np.isfinite(t)
     back = (hit & (facing > 0)).reshape(-1, PROBE_DIRECTIONS).sum(axis=1)
     front = (hit & (facing <= 0)).reshape(-1, PROBE_DIRECTIONS).sum(axis=1)
+    return back, front
+
+
+def inside_solid(mesh_map: MeshMap, points: np.ndarray) -> np.ndarray:
+    """``(P,)`` bool: which points ``(P, 3)`` lie inside a solid of an outward-oriented mesh
+    (more probe rays hit a back face than a front face; see module docstring)."""
+    back, front = probe_hits(mesh_map, points)
     return back > front
 
 
@@ -175,3 +194,5 @@ def _check_cfg(cfg: FloorConfig) -> None:
         raise ConfigError('floors needs 0 < min_clearance_m < max_clearance_m (paper: 2, 10)')
     if not 0 < cfg.max_slope_deg <= 90:
         raise ConfigError('floors.max_slope_deg must be in (0, 90]')
+    if not 0 <= cfg.min_enclosing_hits <= PROBE_DIRECTIONS:
+        raise ConfigError(f'floors.min_enclosing_hits must be in 0..{PROBE_DIRECTIONS}')
