@@ -68,6 +68,29 @@ def test_yawed_copy_matches_at_the_right_shift(rng, k):
     assert scan_context_distance(b, other)[0] > 0.05
 
 
+def _dist_direct_sc(sc1: np.ndarray, sc2: np.ndarray) -> float:
+    """Line-by-line port of gisbi-kim's ``SCManager::distDirectSC``."""
+    num_eff_cols, total = 0, 0.0
+    for col in range(sc1.shape[1]):
+        a, b = sc1[:, col], sc2[:, col]
+        if np.linalg.norm(a) == 0 or np.linalg.norm(b) == 0:
+            continue
+        total += a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
+        num_eff_cols += 1
+    return 1.0 - total / num_eff_cols if num_eff_cols else np.inf
+
+
+def test_shift_distances_equal_the_reference_loops(rng):
+    query = scan_context(_structured_cloud(rng, 800))
+    cands = np.stack([scan_context(_structured_cloud(rng, 800)) for _ in range(3)])
+    cands[1][:, 5:20] = 0.0                       # empty sectors
+    got = shift_distances(query, cands)
+    for c in range(3):
+        for shift in range(60):
+            ref = _dist_direct_sc(query, np.roll(cands[c], shift, axis=1))   # circshift
+            assert got[c, shift] == pytest.approx(ref, abs=1e-12)
+
+
 def test_empty_columns_are_not_compared():
     a = np.zeros((20, 60))
     b = np.zeros((20, 60))

@@ -100,21 +100,31 @@ def ring_key(desc: np.ndarray) -> np.ndarray:
 def shift_distances(query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     """Cosine distance ``(C, sectors)`` of the query ``(R, S)`` to every candidate
     ``(C, R, S)`` circularly shifted by ``s`` columns (``np.roll(c, s, axis=1)``, the original's
-    ``circshift``), for all ``s``; ``inf`` where no column pair is comparable."""
+    ``circshift``), for all ``s``; ``inf`` where no column pair is comparable.
+
+    ``1 - sum_j cos(q_j, c_{j-s}) / #{j: both non-empty}``: both sums over j are circular
+    cross-correlations along the sectors, computed for all shifts at once with real FFTs
+    (exact up to float rounding; the comparable-column counts are rounded to integers).
+    """
     q = np.asarray(query, float)
     c = np.asarray(candidates, float).reshape(-1, *q.shape)
     n_sec = q.shape[1]
-    # col_of[s, j] = the candidate column that lands on query column j after shifting by s
-    col_of = (np.arange(n_sec)[None, :] - np.arange(n_sec)[:, None]) % n_sec
-    dots = np.einsum('rj,crk->cjk', q, c)                       # (C, S_query, S_cand)
-    dots = dots[:, np.arange(n_sec)[None, :], col_of]           # (C, shift, column)
-    qn = np.linalg.norm(q, axis=0)                              # (S,)
-    cn = np.linalg.norm(c, axis=1)[:, col_of]                   # (C, shift, column)
-    valid = (qn[None, None, :] > 0) & (cn > 0)
-    cos = np.where(valid, dots / np.where(valid, qn[None, None, :] * cn, 1.0), 0.0)
-    n_valid = valid.sum(axis=2)
+    qn = np.linalg.norm(q, axis=0)                    # (S,) column norms
+    cn = np.linalg.norm(c, axis=1)                    # (C, S)
+    q_unit = q / np.where(qn > 0, qn, 1.0)            # empty columns stay 0
+    c_unit = c / np.where(cn > 0, cn, 1.0)[:, None, :]
+
+    def correlate(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        # g[s] = sum_j a[..., j] b[..., j - s], summed over the ring axis when present
+        spec = np.fft.rfft(a, axis=-1) * np.conj(np.fft.rfft(b, axis=-1))
+        if spec.ndim == 3:
+            spec = spec.sum(axis=1)
+        return np.fft.irfft(spec, n=n_sec, axis=-1)
+
+    cos_sum = correlate(q_unit[None], c_unit)                          # (C, S)
+    n_valid = np.rint(correlate((qn > 0)[None].astype(float), (cn > 0).astype(float)))
     with np.errstate(invalid='ignore', divide='ignore'):
-        dist = 1.0 - cos.sum(axis=2) / n_valid
+        dist = 1.0 - cos_sum / n_valid
     return np.where(n_valid > 0, dist, np.inf)
 
 
