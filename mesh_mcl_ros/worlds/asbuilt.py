@@ -235,13 +235,6 @@ class _FloorRaster:
             near = cKDTree(points[other, :2]).query(points[:, :2],
                                                     distance_upper_bound=STAIR_CLEAR_M)[0]
             free &= ~np.isfinite(near)
-        pitch = float(layout.get('storey_pitch_m', 0.0))
-        for k in layout.get('keepouts', []):
-            x0, y0, x1, y1 = k['rect']
-            inside = ((points[:, 0] >= x0) & (points[:, 0] <= x1) & (points[:, 1] >= y0)
-                      & (points[:, 1] <= y1)
-                      & (np.abs(points[:, 2] - k['level'] * pitch) < 0.5 * max(pitch, 1.0)))
-            free &= ~inside
         self.origin = points[:, :2].min(axis=0)      # floor points lie on the grid
         idx = self._index(points[:, :2])
         self.shape = idx.max(axis=0) + 1
@@ -253,6 +246,18 @@ class _FloorRaster:
         self.floor[s, ix, iy] = True
         self.clear[s, ix, iy] = clearance[on_storey]
         self.free[storey[free], idx[free, 0], idx[free, 1]] = True
+        pitch = float(layout.get('storey_pitch_m', 0.0))
+        for k in layout.get('keepouts', []):
+            ks = self.storey_of(k['level'] * pitch)
+            if ks is None:
+                continue
+            lo = np.maximum(np.ceil((np.array(k['rect'][:2]) - self.origin)
+                                    / self.spacing).astype(np.int64), 0)
+            hi = np.floor((np.array(k['rect'][2:]) - self.origin) / self.spacing).astype(np.int64)
+            if (hi < lo).any():
+                continue
+            self.free[ks, lo[0]:hi[0] + 1, lo[1]:hi[1] + 1] = False
+        self._candidates = [np.flatnonzero(f) for f in self.free]
 
     def _index(self, xy: np.ndarray) -> np.ndarray:
         return np.round((np.asarray(xy) - self.origin) / self.spacing).astype(np.int64)
@@ -308,12 +313,16 @@ class _FloorRaster:
 
     def random_cell(self, rng: np.random.Generator,
                     storey: int | None = None) -> tuple[int, np.ndarray] | None:
-        free = self.free if storey is None else self.free[storey:storey + 1]
-        flat = np.flatnonzero(free)
-        if len(flat) == 0:
+        """A random cell that was free when the raster was made (``try_occupy`` rejects it if
+        it has been taken since): storey index and (x, y) centre."""
+        sizes = np.array([len(c) for c in self._candidates])
+        if storey is not None:
+            sizes = np.where(np.arange(len(sizes)) == storey, sizes, 0)
+        if sizes.sum() == 0:
             return None
-        s, ix, iy = np.unravel_index(flat[rng.integers(len(flat))], free.shape)
-        s = int(s) if storey is None else storey
+        s = int(rng.choice(len(sizes), p=sizes / sizes.sum()))
+        flat = self._candidates[s][rng.integers(sizes[s])]
+        ix, iy = np.unravel_index(flat, self.free.shape[1:])
         return s, self.origin + self.spacing * np.array([ix, iy], float)
 
 
