@@ -69,6 +69,16 @@ def yaw_pitch_roll(quat: np.ndarray) -> np.ndarray:
                      np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))], axis=-1)
 
 
+def quat_from_ypr(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """xyzw quaternion ``(4,)`` of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (as
+    ``geometry.quat_from_yaw``, without building a scipy ``Rotation``)."""
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+
+
 def largest_cluster(positions: np.ndarray, cfg: FilterConfig) -> tuple[np.ndarray, int]:
     """Boolean mask ``(N,)`` of the largest DBSCAN cluster of ``positions`` ``(N, 3)`` (ties:
     the lower cluster number) and the number of clusters; all True with 0 clusters when DBSCAN
@@ -98,6 +108,6 @@ def estimate_pose(particles: np.ndarray, cfg: FilterConfig,
     converged = bool(n_clusters > 0 and fraction > cfg.converged_min_fraction
                      and xy_std < cfg.converged_max_xy_std_m)
     return Estimate(position=position, yaw=yaw,
-                    quat=geometry.quat_from_yaw(yaw, roll=roll, pitch=pitch),
+                    quat=quat_from_ypr(yaw, pitch, roll),
                     covariance=covariance, n_clusters=n_clusters, converged=converged,
                     n_eff=float(n_eff), cluster_fraction=fraction)
