@@ -124,23 +124,40 @@ class ModelConfig:
     confidence: bool = True
     num_points: int = 4096
     #: Set abstraction: centroids, radius (m), neighbours per ball, MLP widths (paper gives the
-    #: centroids, radii and output widths; nsample and the inner widths are silent).
+    #: centroids, radii and output widths; nsample and the inner widths are silent). Balls
+    #: take the nsample nearest points within the radius; SA1 uses 8 (halves the cost of the
+    #: largest layer: 1.4 s vs 2.3 s per CPU training step of 16).
     sa_npoints: list[int] = field(default_factory=lambda: [2048, 512, 64])
     sa_radii: list[float] = field(default_factory=lambda: [0.5, 1.0, 2.0])
-    sa_nsamples: list[int] = field(default_factory=lambda: [16, 16, 16])
+    sa_nsamples: list[int] = field(default_factory=lambda: [8, 16, 16])
     sa_mlps: list[list[int]] = field(
         default_factory=lambda: [[32, 64, 128], [128, 128, 256], [256, 256, 256]])
     global_mlp: list[int] = field(default_factory=lambda: [256, 256])
     d_model: int = 256
     num_heads: int = 4
     num_layers: int = 4
-    dim_feedforward: int = 1024
+    #: Feed-forward width of the decoder layers (paper: silent; 256 gives 3.05 M parameters
+    #: for the plain model, the paper reports 2.9 M; 1024 would give 4.6 M).
+    dim_feedforward: int = 256
     dropout: float = 0.1
     num_hypotheses: int = 5
     #: Lower bound added to the softplus of the sigma heads, metres (normalised units x scale).
     sigma_min_m: float = 0.05
     #: Diffusion head only: denoising steps.
     diffusion_steps: int = 50
+    #: Group-all layer input: SA3 centroid coordinates (sensor frame) divided by this, metres
+    #: (paper: silent; half the 20 m range cut).
+    global_xyz_scale_m: float = 10.0
+    #: Diffusion head only: denoiser MLP width and depth (paper: silent).
+    diffusion_hidden: int = 256
+    diffusion_layers: int = 4
+    #: Diffusion head only: samples per scan and their sigma in the output MoG (paper
+    #: "Baseline": 5 hypotheses, sigma 0.5 m, uniform weights).
+    diffusion_samples: int = 5
+    diffusion_sigma_m: float = 0.5
+    #: Inference precision of ObservationModel: ``auto`` (bf16 autocast on CPUs with
+    #: AMX/AVX512-BF16 and on bf16-capable GPUs, fp32 otherwise), ``bf16`` or ``fp32``.
+    inference_precision: str = 'auto'
 
 
 @dataclass
@@ -156,9 +173,15 @@ class TrainConfig:
     num_workers: int = 1
     #: Fixed, seeded validation poses for Recall@2/1 m after each epoch.
     val_size: int = 256
-    #: ``auto`` (bf16 on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA), ``bf16``, ``fp32``.
+    #: ``auto`` (bf16 autocast on CPUs with AMX/AVX512-BF16 and on bf16-capable GPUs, fp32
+    #: otherwise), ``bf16``, ``fp32``.
     precision: str = 'auto'
+    #: Gradient-norm clip (0 disables).
     grad_clip: float = 1.0
+    #: Intra-op threads of the training process (0: torch's default).
+    torch_threads: int = 0
+    #: Write a checkpoint every this many epochs (the last epoch always).
+    checkpoint_every: int = 1
 
 
 @dataclass

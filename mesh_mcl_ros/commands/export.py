@@ -1,0 +1,23 @@
+"""``mesh-mcl export --checkpoint CKPT --out FILE``: TorchScript model file from a checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser('export', help='export a training checkpoint as a TorchScript model')
+    p.add_argument('--checkpoint', required=True, help='checkpoint.pt of a training folder')
+    p.add_argument('--out', required=True, metavar='FILE', help='model file to write (.pt)')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mesh_mcl_ros.train import export_checkpoint
+
+    path = export_checkpoint(args.checkpoint, args.out)
+    log.info('model written to %s', path)
+    return 0

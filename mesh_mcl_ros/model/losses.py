@@ -1,0 +1,63 @@
+"""Training losses (paper Sec. III-C, III-D), in log space.
+
+Positions, means and sigmas are in metres, so ``log p`` is in log m^-3 and matches the uniform
+fallback ``1 / V`` of the navigable volume ``V`` (m^3, ``Building.volume_m3``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def mog_log_prob(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tensor,
+                 log_w: torch.Tensor) -> torch.Tensor:
+    """``log p_mog(r)`` of diagonal Gaussians with ``sigma_x = sigma_y = sigma_xy``.
+
+    Args:
+        r: ``(B, 3)`` positions, metres.
+        means: ``(B, K, 3)`` metres.
+        sigmas: ``(B, K, 2)`` ``[sigma_xy, sigma_z]``, metres, > 0.
+        log_w: ``(B, K)`` log mixture weights (log-softmax).
+    Returns:
+        ``(B,)`` log densities (log-sum-exp over the components).
+    """
+    d = r.unsqueeze(1) - means
+    sxy = sigmas[..., 0]
+    sz = sigmas[..., 1]
+    maha = (d[..., 0] ** 2 + d[..., 1] ** 2) / sxy ** 2 + d[..., 2] ** 2 / sz ** 2
+    log_n = -1.5 * _LOG_2PI - 2.0 * torch.log(sxy) - torch.log(sz) - 0.5 * maha
+    return torch.logsumexp(log_w + log_n, dim=-1)
+
+
+def mog_nll(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tensor,
+            log_w: torch.Tensor) -> torch.Tensor:
+    """Eq. 2, ``-log p_mog(r_gt)`` -> ``(B,)``."""
+    return -mog_log_prob(r, means, sigmas, log_w)
+
+
+def confidence_nll(log_p: torch.Tensor, beta_logit: torch.Tensor,
+                   volume_m3: float) -> torch.Tensor:
+    """Eq. 3, ``-log(beta p_mog + (1 - beta) / V)`` -> ``(B,)``.
+
+    Computed as ``-logaddexp(log beta + log p, log(1 - beta) - log V)`` with
+    ``log beta = logsigmoid(z)``, ``log(1 - beta) = logsigmoid(-z)`` from the logit ``z``, so it
+    stays finite for any ``p`` and any ``beta``.
+
+    Args:
+        log_p: ``(B,)`` ``log p_mog(r_gt)``, log m^-3.
+        beta_logit: ``(B,)`` pre-sigmoid confidence.
+        volume_m3: navigable volume ``V`` > 0.
+    """
+    log_v = math.log(volume_m3)
+    return -torch.logaddexp(F.logsigmoid(beta_logit) + log_p,
+                            F.logsigmoid(-beta_logit) - log_v)
+
+
+def epsilon_mse(eps_pred: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+    """Diffusion loss: mean squared noise-prediction error per sample ``(B, D)`` -> ``(B,)``."""
+    return ((eps_pred - eps) ** 2).mean(dim=-1)

@@ -1,0 +1,150 @@
+"""The observation networks: PointNet++ encoder + MoG decoder, or + diffusion head.
+
+Both map a batch of sensor-frame point clouds ``(B, N, 3)`` (metres) to the parameters of a
+MoG over the sensor position in the **map frame, metres**:
+``(means (B,K,3), sigmas (B,K,2) [sigma_xy, sigma_z], weights (B,K), beta (B,))``.
+
+Coordinate normalisation (paper: silent): the heads work in normalised coordinates
+``u = (r - center) / scale`` with ``center`` the middle of the building's bounding box and
+``scale`` half its largest side, one scale for all axes, so that the building fits in
+``[-1, 1]^3`` and an isotropic ``sigma_xy`` stays isotropic in metres. ``center`` and
+``scale`` are buffers (saved in checkpoints and in the TorchScript export) set by the trainer
+with :meth:`set_normalization`. Sigmas in metres: ``scale * softplus(.) + model.sigma_min_m``.
+
+Entry points (both TorchScript-compiled by the export):
+
+* ``forward(points)`` computes the grouping indices in pure torch (the file works alone);
+* ``forward_grouped(points, fps_idx, ball_idx)`` takes indices from
+  :mod:`mesh_mcl_ros.model.grouping` (data workers, :class:`ObservationModel`).
+
+``loss_grouped`` (eager only) is the per-sample training loss.
+"""
+
+from __future__ import annotations
+
+from typing import List, Tuple
+
+import torch
+from torch import nn
+
+from mesh_mcl_ros.config import ModelConfig
+from mesh_mcl_ros.errors import ConfigError
+from mesh_mcl_ros.model.decoder import MoGDecoder
+from mesh_mcl_ros.model.diffusion import DiffusionHead, uniform_mog_params
+from mesh_mcl_ros.model.losses import confidence_nll, mog_nll
+from mesh_mcl_ros.model.pointnet2 import PointNet2Encoder
+
+Outputs = Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+#: Values of ``model.head``.
+HEADS = ('decoder', 'diffusion')
+
+
+class _Normalized(nn.Module):
+    """Holds the encoder and the map-frame normalisation buffers."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.encoder = PointNet2Encoder(cfg)
+        self.register_buffer('center', torch.zeros(3))
+        self.register_buffer('scale', torch.ones(1))
+
+    @torch.jit.ignore
+    def set_normalization(self, center: torch.Tensor, scale: float) -> None:
+        """Set the map-frame box: ``center (3,)`` metres, ``scale`` metres (> 0)."""
+        if not scale > 0:
+            raise ConfigError(f'normalisation scale must be positive, got {scale}')
+        with torch.no_grad():
+            self.center.copy_(torch.as_tensor(center, dtype=torch.float32).reshape(3))
+            self.scale.fill_(float(scale))
+
+    def to_normalized(self, r: torch.Tensor) -> torch.Tensor:
+        """Map-frame positions ``(..., 3)`` metres -> normalised coordinates."""
+        return (r - self.center) / self.scale
+
+    def to_metres(self, u: torch.Tensor) -> torch.Tensor:
+        """Normalised coordinates ``(..., 3)`` -> map-frame metres."""
+        return u * self.scale + self.center
+
+
+class DecoderNetwork(_Normalized):
+    """PointNet++ + transformer MoG decoder (optionally with the confidence head)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.decoder = MoGDecoder(cfg, self.encoder.out_dim)
+        self.sigma_min = float(cfg.sigma_min_m)
+        self.confidence = bool(cfg.confidence)
+
+    def _params(self, embedding: torch.Tensor) -> Outputs:
+        """``(means m, sigmas m, log_w, beta_logit)`` from the embedding."""
+        mu, sigma, log_w, beta_logit = self.decoder(embedding)
+        means = self.to_metres(mu)
+        sigmas = sigma * self.scale + self.sigma_min
+        return means, sigmas, log_w, beta_logit
+
+    @torch.jit.export
+    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                        ball_idx: List[torch.Tensor]) -> Outputs:
+        means, sigmas, log_w, beta_logit = self._params(
+            self.encoder.forward_grouped(points, fps_idx, ball_idx))
+        return means, sigmas, torch.exp(log_w), torch.sigmoid(beta_logit)
+
+    def forward(self, points: torch.Tensor) -> Outputs:
+        fps_idx, ball_idx = self.encoder.group(points)
+        return self.forward_grouped(points, fps_idx, ball_idx)
+
+    @torch.jit.ignore
+    def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                     ball_idx: List[torch.Tensor], gt: torch.Tensor,
+                     volume_m3: float) -> torch.Tensor:
+        """Per-sample loss ``(B,)``: Eq. 3 (confidence) or Eq. 2; ``gt (B, 3)`` metres."""
+        means, sigmas, log_w, beta_logit = self._params(
+            self.encoder.forward_grouped(points, fps_idx, ball_idx))
+        nll = mog_nll(gt, means, sigmas, log_w)
+        if self.confidence:
+            return confidence_nll(-nll, beta_logit, volume_m3)
+        return nll
+
+
+class DiffusionNetwork(_Normalized):
+    """PointNet++ + DDPM position head (the diffusion baseline)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.head = DiffusionHead(cfg, self.encoder.out_dim)
+        self.sigma_m = float(cfg.diffusion_sigma_m)
+
+    @torch.jit.export
+    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                        ball_idx: List[torch.Tensor]) -> Outputs:
+        emb = self.encoder.forward_grouped(points, fps_idx, ball_idx)
+        means = self.to_metres(self.head.sample(emb))
+        sigmas, weights, beta = uniform_mog_params(means, self.sigma_m)
+        return means, sigmas, weights, beta
+
+    def forward(self, points: torch.Tensor) -> Outputs:
+        fps_idx, ball_idx = self.encoder.group(points)
+        return self.forward_grouped(points, fps_idx, ball_idx)
+
+    @torch.jit.ignore
+    def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                     ball_idx: List[torch.Tensor], gt: torch.Tensor,
+                     volume_m3: float) -> torch.Tensor:
+        """Per-sample epsilon-MSE ``(B,)``; ``gt (B, 3)`` metres (``volume_m3`` unused)."""
+        emb = self.encoder.forward_grouped(points, fps_idx, ball_idx)
+        return self.head.loss(emb, self.to_normalized(gt))
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
+    """The network selected by ``cfg.head`` (``decoder`` or ``diffusion``), in train mode."""
+    if cfg.head == 'decoder':
+        return DecoderNetwork(cfg)
+    if cfg.head == 'diffusion':
+        return DiffusionNetwork(cfg)
+    raise ConfigError(f'model.head must be one of {HEADS}, got "{cfg.head}"')
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,185 @@
+"""The learned observation model at run time: an exported model file -> MoG per scan.
+
+:class:`ObservationModel` loads the TorchScript file written by
+:func:`mesh_mcl_ros.model.export.export_model`, checks it against the mesh in use, and maps a
+sensor-frame scan to a :class:`~mesh_mcl_ros.model.mog.MoG` in the map frame. It computes the
+grouping indices with the fast compiled path (:func:`~mesh_mcl_ros.model.grouping.group_cloud`)
+and calls the scripted ``forward_grouped``; the file's own ``forward`` (pure-torch grouping)
+is what a user without this package would call.
+
+Input policy of :meth:`ObservationModel.predict` (the same as training preprocessing):
+
+* ``points`` must be an ``(N, 3)`` array (else :class:`InputError`);
+* rows containing NaN are dropped (NaN is the usual "no return" marker); any remaining
+  non-finite value (+-inf) is an error, as is a cloud with no row left;
+* the range cut of the model's ``preprocess`` config is applied (idempotent on preprocessed
+  scans; a scan with nothing in range is an :class:`InputError`);
+* more than ``model.num_points`` points: a random subset without replacement; fewer: every
+  point once plus random duplicates; the order is random (the FPS start is then random, as in
+  training).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import InputError, ModelFileError
+from mesh_mcl_ros.model.export import load_exported
+from mesh_mcl_ros.model.grouping import group_cloud
+from mesh_mcl_ros.model.mog import MoG
+from mesh_mcl_ros.model.precision import autocast, resolve_precision
+
+#: Scans per forward call in :meth:`ObservationModel.predict_batch`.
+PREDICT_CHUNK = 16
+
+
+class ObservationModel:
+    """An exported observation model (decoder, confidence decoder or diffusion head).
+
+    Args:
+        module: the loaded TorchScript module.
+        metadata: its metadata (``export.build_metadata``).
+        precision: ``auto``, ``bf16`` or ``fp32``; ``None`` takes
+            ``model.inference_precision`` from the file's config.
+        device: torch device for the network.
+        seed: seed of the input resampling (and of the diffusion sampler's noise).
+    """
+
+    def __init__(self, module: torch.jit.ScriptModule, metadata: dict,
+                 precision: str | None = None, device: str | torch.device = 'cpu',
+                 seed: int = 0) -> None:
+        self.module = module.eval()
+        self.metadata = metadata
+        try:
+            self.config = Config.from_dict(metadata['config'])
+        except Exception as exc:
+            raise ModelFileError(f'the config inside the model file cannot be read ({exc}); '
+                                 're-export it with this version of mesh-mcl') from None
+        self.device = torch.device(device)
+        self.precision = resolve_precision(precision or self.config.model.inference_precision,
+                                           self.device)
+        self.rng = np.random.default_rng(seed)
+        self._seed = int(seed)
+        self._calls = 0
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, path: str | Path, mesh_fingerprint: str | None = None,
+             precision: str | None = None, device: str | torch.device = 'cpu',
+             seed: int = 0) -> ObservationModel:
+        """Load an exported model file.
+
+        Args:
+            path: the ``.pt`` file.
+            mesh_fingerprint: the fingerprint of the mesh in use (``MeshMap.fingerprint``);
+                when given, a model trained on another mesh is refused.
+
+        Raises:
+            ModelFileError: not such a model file, or trained for another mesh.
+        """
+        module, meta = load_exported(path, device)
+        trained = meta.get('mesh_fingerprint', '')
+        if mesh_fingerprint is not None and trained != mesh_fingerprint:
+            raise ModelFileError(
+                f'{path} was trained for mesh {trained[:16]}..., but the mesh in use is '
+                f'{mesh_fingerprint[:16]}...; train a model on this mesh ("mesh-mcl train '
+                '--mesh ...") or load the mesh the model was trained on')
+        return cls(module, meta, precision=precision, device=device, seed=seed)
+
+    # ------------------------------------------------------------------ metadata
+    @property
+    def mesh_fingerprint(self) -> str:
+        return str(self.metadata['mesh_fingerprint'])
+
+    @property
+    def volume_m3(self) -> float:
+        """Navigable volume V of the training mesh, m^3."""
+        return float(self.metadata['volume_m3'])
+
+    @property
+    def head(self) -> str:
+        return str(self.metadata['head'])
+
+    @property
+    def num_hypotheses(self) -> int:
+        return int(self.metadata['num_hypotheses'])
+
+    @property
+    def has_confidence(self) -> bool:
+        return bool(self.metadata['confidence'])
+
+    # ------------------------------------------------------------------ inference
+    def prepare(self, points: np.ndarray) -> np.ndarray:
+        """Validate and resample one scan (module docstring) -> ``(num_points, 3)`` float32."""
+        pts = np.asarray(points)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f'a scan must be an (N, 3) array of x, y, z in the sensor frame; '
+                             f'got shape {pts.shape}')
+        if not np.issubdtype(pts.dtype, np.number):
+            raise InputError(f'a scan must be numeric; got dtype {pts.dtype}')
+        pts = pts.astype(np.float32, copy=False)
+        pts = pts[~np.isnan(pts).any(axis=1)]
+        if len(pts) == 0:
+            raise InputError('the scan is empty (or every point is NaN); pass the points of a '
+                             'LiDAR scan in the sensor frame')
+        if not np.isfinite(pts).all():
+            raise InputError('the scan contains infinite coordinates; drop or NaN them first')
+        pre = self.config.preprocess
+        r = np.linalg.norm(pts, axis=1)
+        pts = pts[(r >= pre.min_range_m) & (r <= pre.max_range_m)]
+        if len(pts) == 0:
+            raise InputError(f'no point of the scan lies within {pre.min_range_m}-'
+                             f'{pre.max_range_m} m; check it is in metres in the sensor frame')
+        n = self.config.model.num_points
+        if len(pts) >= n:
+            idx = self.rng.choice(len(pts), size=n, replace=False)
+        else:
+            extra = self.rng.choice(len(pts), size=n - len(pts), replace=True)
+            idx = self.rng.permutation(np.concatenate([np.arange(len(pts)), extra]))
+        return np.ascontiguousarray(pts[idx])
+
+    def predict(self, points: np.ndarray) -> MoG:
+        """MoG over the sensor position (map frame) for one scan ``(N, 3)`` float32 (sensor
+        frame, metres).
+
+        Raises:
+            InputError: see the module docstring.
+        """
+        return self.predict_batch([points])[0]
+
+    def predict_batch(self, clouds: Sequence[np.ndarray] | np.ndarray) -> list[MoG]:
+        """:meth:`predict` for many scans (a sequence of ``(N_i, 3)`` or a ``(B, N, 3)``
+        array), batched through the network."""
+        prepared = [self.prepare(c) for c in clouds]
+        out: list[MoG] = []
+        for i in range(0, len(prepared), PREDICT_CHUNK):
+            out.extend(self._forward(np.stack(prepared[i:i + PREDICT_CHUNK])))
+        return out
+
+    def _forward(self, batch: np.ndarray) -> list[MoG]:
+        """``(B, num_points, 3)`` prepared scans -> MoGs."""
+        mc = self.config.model
+        groups = [group_cloud(p, mc.sa_npoints, mc.sa_radii, mc.sa_nsamples) for p in batch]
+        levels = range(len(mc.sa_npoints))
+        fps = [torch.from_numpy(np.stack([g[0][lv] for g in groups])).to(self.device)
+               for lv in levels]
+        ball = [torch.from_numpy(np.stack([g[1][lv] for g in groups])).to(self.device)
+                for lv in levels]
+        pts = torch.from_numpy(batch).to(self.device)
+        self._calls += 1
+        # The diffusion sampler draws torch noise: a private, seeded stream per call keeps
+        # results reproducible without touching the caller's global RNG.
+        with torch.random.fork_rng(devices=[], enabled=self.head == 'diffusion'), \
+                torch.inference_mode(), autocast(self.precision, self.device):
+            if self.head == 'diffusion':
+                torch.manual_seed(self._seed * 1_000_003 + self._calls)
+            means, sigmas, weights, beta = self.module.forward_grouped(pts, fps, ball)
+        means, sigmas, weights, beta = (t.float().cpu().numpy()
+                                        for t in (means, sigmas, weights, beta))
+        return [MoG(means[b], sigmas[b], weights[b], float(np.clip(beta[b], 0.0, 1.0)))
+                for b in range(len(batch))]

@@ -1,0 +1,412 @@
+"""The trainer (paper Sec. IV-C "Implementation Details": Adam, lr 1e-4, batch 16, 512 steps per
+epoch, data simulated from the mesh only).
+
+One :class:`Trainer` run writes into its output folder:
+
+* ``config.yaml`` -- the resolved config;
+* ``checkpoint.pt`` -- after every epoch (atomic: temporary file + ``os.replace``): model,
+  optimizer, torch RNG states, next epoch, history, config, mesh fingerprint. ``--resume``
+  continues from it exactly: the data of epoch ``e`` depend only on ``(train.seed, rank, e,
+  step)`` (``mesh_mcl_ros.data``) and the torch RNG stream (dropout, diffusion noise) is
+  restored, so a resumed run reproduces the uninterrupted run's weights;
+* ``train_log.csv`` and ``learning_curve.png`` -- loss and validation place-recognition
+  Recall@2/1/0.5 m (MAP estimate, paper Sec. IV-D) on a fixed seeded validation set;
+* ``model.pt`` -- the TorchScript export at the end (``mesh_mcl_ros.model.export``).
+
+Precision: bf16 autocast on CPUs with AMX/AVX512-BF16 and on bf16-capable GPUs
+(``train.precision = auto``), fp32 otherwise. Distributed data parallel: start with
+``torchrun --nproc_per_node N -m mesh_mcl_ros.cli train ...``; gloo on CPU, nccl on CUDA; every
+rank draws its own batches (the rank is part of the data seed), rank 0 validates and writes.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+import logging
+import math
+import os
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+import torch
+from torch import nn
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.data import SceneSource, SimulatedScans, validation_batches
+from mesh_mcl_ros.errors import ConfigError, ModelFileError
+from mesh_mcl_ros.model.export import build_metadata, export_model
+from mesh_mcl_ros.model.mog import MoG
+from mesh_mcl_ros.model.network import build_model, count_parameters
+from mesh_mcl_ros.model.precision import autocast, resolve_precision
+
+log = logging.getLogger(__name__)
+
+#: ``format`` tag of checkpoints written by this trainer.
+CHECKPOINT_FORMAT = 'mesh_mcl_ros.checkpoint'
+CHECKPOINT_NAME = 'checkpoint.pt'
+MODEL_NAME = 'model.pt'
+LOG_NAME = 'train_log.csv'
+CURVE_NAME = 'learning_curve.png'
+#: Radii of the per-epoch validation recall, metres.
+VAL_RADII_M = (2.0, 1.0, 0.5)
+#: Seed of the torch RNG used inside validation (diffusion sampling), kept apart from training.
+VAL_TORCH_SEED = 12345
+
+
+@dataclass
+class TrainResult:
+    """What a finished run produced."""
+
+    out_dir: Path
+    model_path: Path | None
+    history: list[dict] = field(default_factory=list)
+    num_parameters: int = 0
+
+
+class TrainStep(nn.Module):
+    """Loss of one batch as a module's ``forward`` (what DDP wraps)."""
+
+    def __init__(self, net: nn.Module, volume_m3: float) -> None:
+        super().__init__()
+        self.net = net
+        self.volume_m3 = float(volume_m3)
+
+    def forward(self, points: torch.Tensor, fps: list[torch.Tensor], ball: list[torch.Tensor],
+                gt: torch.Tensor) -> torch.Tensor:
+        return self.net.loss_grouped(points, fps, ball, gt, self.volume_m3).mean()
+
+
+def normalization_of(bounds: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(center (3,), scale)`` metres of the map-frame box ``bounds (2, 3)``: the box centre
+    and half its largest side (``mesh_mcl_ros.model.network``)."""
+    b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+    return (b[0] + b[1]) / 2.0, float(max((b[1] - b[0]).max() / 2.0, 1e-3))
+
+
+def recall_summary(errors: np.ndarray) -> dict:
+    """``{'recall@2': ..., 'recall@1': ..., 'recall@0.5': ..., 'mean_error_m': ...}``."""
+    out = {f'recall@{r:g}': float(np.mean(errors <= r)) for r in VAL_RADII_M}
+    out['mean_error_m'] = float(np.mean(errors))
+    return out
+
+
+class Trainer:
+    """Trains one observation model on scans simulated from ``source``.
+
+    Args:
+        cfg: the resolved config (``model`` and ``train`` sections drive the run).
+        out_dir: output folder (created).
+        source: the scene recipe (``data.BuildingSource`` for a real mesh).
+        resume: continue from ``out_dir/checkpoint.pt``.
+        progress: show a tqdm bar on stderr.
+    """
+
+    def __init__(self, cfg: Config, out_dir: str | Path, source: SceneSource,
+                 resume: bool = False, progress: bool = True) -> None:
+        self.cfg = cfg
+        self.out_dir = Path(out_dir)
+        self.source = source
+        self.resume = resume
+        self.progress = progress
+        tc = cfg.train
+        if tc.batch_size < 1 or tc.steps_per_epoch < 1 or tc.epochs < 0 or tc.lr <= 0:
+            raise ConfigError('train needs batch_size >= 1, steps_per_epoch >= 1, epochs >= 0 '
+                              'and lr > 0')
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_distributed(self) -> None:
+        self.world = int(os.environ.get('WORLD_SIZE', '1'))
+        self.rank = int(os.environ.get('RANK', '0'))
+        local = int(os.environ.get('LOCAL_RANK', '0'))
+        if torch.cuda.is_available():
+            self.device = torch.device('cuda', local)
+            torch.cuda.set_device(self.device)
+        else:
+            self.device = torch.device('cpu')
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group('nccl' if self.device.type == 'cuda' else 'gloo')
+
+    def _build(self) -> None:
+        cfg = self.cfg
+        if cfg.train.torch_threads > 0:
+            torch.set_num_threads(cfg.train.torch_threads)
+        self.scene = self.source.build()
+        torch.manual_seed(cfg.train.seed)
+        self.net = build_model(cfg.model)
+        center, scale = normalization_of(self.scene.bounds)
+        self.net.set_normalization(torch.as_tensor(center), scale)
+        self.net.to(self.device)
+        self.step_module: nn.Module = TrainStep(self.net, self.scene.volume_m3)
+        if self.world > 1:
+            self.step_module = nn.parallel.DistributedDataParallel(
+                self.step_module, device_ids=[self.device.index] if self.device.type == 'cuda'
+                else None)
+        fused = self.device.type in ('cpu', 'cuda')
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.train.lr, fused=fused)
+        self.precision = resolve_precision(cfg.train.precision, self.device)
+        self.history: list[dict] = []
+        self.start_epoch = 0
+        log.info('model: %s head, %d parameters, precision %s, device %s',
+                 cfg.model.head, count_parameters(self.net), self.precision, self.device)
+
+    # ------------------------------------------------------------------ checkpoints
+    def _checkpoint_path(self) -> Path:
+        return self.out_dir / CHECKPOINT_NAME
+
+    def _save_checkpoint(self, next_epoch: int) -> None:
+        state = {
+            'format': CHECKPOINT_FORMAT,
+            'epoch': next_epoch,
+            'model': self.net.state_dict(),
+            'optimizer': self.optimizer.state_dict(),
+            'torch_rng': torch.get_rng_state(),
+            'cuda_rng': torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            'history': self.history,
+            'config': self.cfg.to_dict(),
+            'mesh_fingerprint': self.scene.fingerprint,
+            'volume_m3': self.scene.volume_m3,
+        }
+        path = self._checkpoint_path()
+        tmp = path.with_name(path.name + '.tmp')
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+
+    def _load_checkpoint(self) -> None:
+        state = read_checkpoint(self._checkpoint_path())
+        if state['mesh_fingerprint'] != self.scene.fingerprint:
+            raise ModelFileError(
+                f'{self._checkpoint_path()} was trained on mesh '
+                f'{state["mesh_fingerprint"][:16]}..., not on this one '
+                f'({self.scene.fingerprint[:16]}...); resume with the same --mesh or use a new '
+                '--out folder')
+        saved = Config.from_dict(state['config'])
+        if saved.model != self.cfg.model:
+            raise ModelFileError(f'{self._checkpoint_path()} was trained with another model '
+                                 'config; resume with the same --config/--set model.* values '
+                                 'or use a new --out folder')
+        self.net.load_state_dict(state['model'])
+        self.optimizer.load_state_dict(state['optimizer'])
+        torch.set_rng_state(state['torch_rng'])
+        if torch.cuda.is_available() and state['cuda_rng']:
+            torch.cuda.set_rng_state_all(state['cuda_rng'])
+        self.history = list(state['history'])
+        self.start_epoch = int(state['epoch'])
+        log.info('resumed from %s at epoch %d', self._checkpoint_path(), self.start_epoch)
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> TrainResult:
+        """Train ``train.epochs`` epochs (from the checkpoint's epoch on ``--resume``), then
+        export ``model.pt``."""
+        self._setup_distributed()
+        self._build()
+        lead = self.rank == 0
+        if lead:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.cfg.dump(self.out_dir / 'config.yaml')
+        if self.resume:
+            self._load_checkpoint()
+        tc = self.cfg.train
+        val = validation_batches(self.scene, self.cfg) if lead and tc.val_size > 0 else []
+        dataset = SimulatedScans(self.source, self.cfg, start_epoch=self.start_epoch,
+                                 rank=self.rank)
+        if tc.num_workers == 0:
+            dataset._scene = self.scene  # the main process already built it
+        loader = DataLoader(
+            dataset, batch_size=None, num_workers=tc.num_workers,
+            multiprocessing_context='spawn' if tc.num_workers > 0 else None,
+            generator=torch.Generator().manual_seed(tc.seed),
+            pin_memory=self.device.type == 'cuda')
+        batches = iter(loader)
+        try:
+            for epoch in range(self.start_epoch, tc.epochs):
+                t0 = time.perf_counter()
+                loss = self._train_epoch(epoch, batches)
+                seconds = time.perf_counter() - t0
+                row = {'epoch': epoch + 1, 'train_loss': loss, 'seconds': seconds,
+                       'samples_per_s': tc.steps_per_epoch * tc.batch_size * self.world
+                       / seconds}
+                if lead:
+                    row.update(self.validate(val))
+                    self.history.append(row)
+                    last = epoch + 1 == tc.epochs
+                    if last or (epoch + 1) % max(tc.checkpoint_every, 1) == 0:
+                        self._save_checkpoint(epoch + 1)
+                    self._write_logs()
+                    log.info('epoch %d: %s', epoch + 1,
+                             ', '.join(f'{k} {v:.4g}' for k, v in row.items()))
+                if self.world > 1:
+                    dist.barrier()
+        finally:
+            shutdown = getattr(batches, '_shutdown_workers', None)
+            if shutdown is not None:
+                shutdown()
+            del batches
+        model_path = None
+        if lead:
+            model_path = self.export(self.out_dir / MODEL_NAME)
+        return TrainResult(self.out_dir, model_path, list(self.history),
+                           count_parameters(self.net))
+
+    def _train_epoch(self, epoch: int, batches) -> float:
+        tc = self.cfg.train
+        self.step_module.train()
+        total = 0.0
+        bar = tqdm(range(tc.steps_per_epoch), desc=f'epoch {epoch + 1}/{tc.epochs}',
+                   file=sys.stderr, disable=not (self.progress and self.rank == 0),
+                   dynamic_ncols=True, leave=False)
+        for step in bar:
+            batch = next(batches)
+            if batch['epoch'] != epoch or batch['step'] != step:
+                raise RuntimeError(f'data stream out of step: expected epoch {epoch} step '
+                                   f'{step}, got {batch["epoch"]} {batch["step"]}')
+            value = self.train_step(batch)
+            total += value
+            bar.set_postfix(loss=f'{value:.3f}')
+        bar.close()
+        return total / tc.steps_per_epoch
+
+    def train_step(self, batch: dict) -> float:
+        """One optimiser step on a :func:`mesh_mcl_ros.data.make_batch` dict -> loss value."""
+        dev = self.device
+        points = batch['points'].to(dev, non_blocking=True)
+        fps = [f.to(dev, non_blocking=True) for f in batch['fps']]
+        ball = [b.to(dev, non_blocking=True) for b in batch['ball']]
+        gt = batch['gt'].to(dev, non_blocking=True)
+        with autocast(self.precision, dev):
+            loss = self.step_module(points, fps, ball, gt)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.train.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.train.grad_clip)
+        self.optimizer.step()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise FloatingPointError(f'training loss became {value}; lower train.lr or use '
+                                     'train.precision=fp32')
+        return value
+
+    # ------------------------------------------------------------------ validation / output
+    @torch.no_grad()
+    def validate(self, val: list[dict]) -> dict:
+        """Place-recognition recall of the MAP estimate on the validation batches."""
+        if not val:
+            return {}
+        self.net.eval()
+        errors = []
+        devices = [self.device.index or 0] if self.device.type == 'cuda' else []
+        with torch.random.fork_rng(devices=devices):
+            torch.manual_seed(VAL_TORCH_SEED)
+            for batch in val:
+                with autocast(self.precision, self.device):
+                    out = self.net.forward_grouped(
+                        batch['points'].to(self.device),
+                        [f.to(self.device) for f in batch['fps']],
+                        [b.to(self.device) for b in batch['ball']])
+                means, sigmas, weights, beta = (t.float().cpu().numpy() for t in out)
+                gt = batch['gt'].numpy()
+                for i in range(len(gt)):
+                    est = MoG(means[i], sigmas[i], weights[i]).map_estimate()
+                    errors.append(float(np.linalg.norm(est - gt[i])))
+        self.net.train()
+        return {f'val_{k}': v for k, v in recall_summary(np.asarray(errors)).items()}
+
+    def _write_logs(self) -> None:
+        if not self.history:
+            return
+        keys = list(dict.fromkeys(k for row in self.history for k in row))
+        tmp = self.out_dir / (LOG_NAME + '.tmp')
+        with tmp.open('w', newline='') as f:
+            writer = csv.DictWriter(f, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(self.history)
+        os.replace(tmp, self.out_dir / LOG_NAME)
+        plot_learning_curve(self.history, self.out_dir / CURVE_NAME)
+
+    def metadata(self) -> dict:
+        """The export metadata of the current model."""
+        center, scale = normalization_of(self.scene.bounds)
+        last = self.history[-1] if self.history else {}
+        training = {'epochs': len(self.history), 'steps_per_epoch': self.cfg.train.steps_per_epoch,
+                    **{k: v for k, v in last.items() if k.startswith('val_')}}
+        return build_metadata(self.cfg, self.scene.fingerprint, self.scene.volume_m3,
+                              center.tolist(), scale, training)
+
+    def export(self, path: str | Path) -> Path:
+        """Write the TorchScript model file."""
+        return export_model(self.net.cpu(), path, self.metadata())
+
+
+def plot_learning_curve(history: list[dict], path: Path) -> None:
+    """Loss and validation recall per epoch (matplotlib, Agg) -> PNG."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    epochs = [row['epoch'] for row in history]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    ax1.plot(epochs, [row['train_loss'] for row in history], marker='o')
+    ax1.set_xlabel('epoch')
+    ax1.set_ylabel('training loss')
+    ax1.grid(True, alpha=0.3)
+    for r in VAL_RADII_M:
+        key = f'val_recall@{r:g}'
+        if key in history[0]:
+            ax2.plot(epochs, [row[key] for row in history], marker='o', label=f'{r:g} m')
+    ax2.set_xlabel('epoch')
+    ax2.set_ylabel('validation recall (MAP)')
+    ax2.set_ylim(0, 1)
+    ax2.grid(True, alpha=0.3)
+    if ax2.lines:
+        ax2.legend()
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + '.tmp.png')
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Load a trainer checkpoint (``torch.load(weights_only=True)``: tensors and plain
+    containers only).
+
+    Raises:
+        ModelFileError: missing, corrupt or foreign file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f'checkpoint {path} does not exist; train first (without '
+                             '--resume) or point --out / --checkpoint at a training folder')
+    try:
+        state = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:
+        raise ModelFileError(f'{path} is not a readable checkpoint ({exc.__class__.__name__}); '
+                             'it may be truncated or foreign: delete it and train again') \
+            from None
+    if not isinstance(state, dict) or state.get('format') != CHECKPOINT_FORMAT:
+        raise ModelFileError(f'{path} is not a mesh_mcl_ros training checkpoint; point at the '
+                             'checkpoint.pt of a "mesh-mcl train" folder')
+    return state
+
+
+def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """Export the model of a trainer checkpoint to a TorchScript file (``mesh-mcl export``)."""
+    state = read_checkpoint(checkpoint)
+    cfg = Config.from_dict(state['config'])
+    net = build_model(cfg.model)
+    try:
+        net.load_state_dict(state['model'])
+    except RuntimeError as exc:
+        raise ModelFileError(f'{checkpoint}: weights do not match its config ({exc})') from None
+    history = state.get('history', [])
+    last = history[-1] if history else {}
+    training = {'epochs': int(state['epoch']), 'steps_per_epoch': cfg.train.steps_per_epoch,
+                **{k: v for k, v in last.items() if k.startswith('val_')}}
+    meta = build_metadata(cfg, state['mesh_fingerprint'], float(state['volume_m3']),
+                          net.center.tolist(), float(net.scale.item()), training)
+    return export_model(net, out, meta)
