@@ -343,6 +343,13 @@ class Localizer:
         return geometry.compose(np.array(self.filter.particles, dtype=np.float64),
                                 geometry.inverse(self.extrinsic))
 
+    def rate_limited(self, stamp: float) -> bool:
+        """True when a cloud at ``stamp`` (s) would be skipped by ``max_update_rate_hz`` now
+        (read-only; the node asks it from its callback thread)."""
+        rate, last = self.config.node.max_update_rate_hz, self._last_stamp
+        return not self._force_update and last is not None and rate > 0 \
+            and stamp - last < 1.0 / rate
+
     @property
     def current_stamp(self) -> Optional[float]:
         """Stamp (seconds) of the cloud being (or last) given to the observation source."""

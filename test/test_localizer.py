@@ -263,3 +263,12 @@ def test_invalid_config_names_the_parameter(name, value):
     cfg.set(name, value)
     with pytest.raises(ConfigError, match=name.replace('.', r'\.')):
         validate_config(cfg)
+
+
+def test_rate_limited_tells_gated_from_due(rng):
+    stamps, base = walk(3.0)
+    loc, _ = make(small_config(max_update_rate_hz=1.0), stamps, base)
+    feed(loc, stamps, base, rng, stop=10)               # one update at stamps[0] + 0.004
+    assert loc.rate_limited(stamps[0] + 0.5) and not loc.rate_limited(stamps[0] + 1.1)
+    loc.request_nomotion_update()
+    assert not loc.rate_limited(stamps[0] + 0.5)

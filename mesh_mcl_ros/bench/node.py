@@ -7,8 +7,10 @@
   gate off). ``node_internal_latency_ms_p50``: cloud callback entered -> pose published.
 * ``node_dropped_fraction_at_10hz``: clouds published at 10 Hz of wall time (60 s, ``quick``:
   8 s) with odometry at 50 Hz and the shipped gating (updates <= 1 Hz: skipped clouds are
-  gated, not dropped): the share of clouds the worker never got (replaced in the one-slot
-  queue or lost in transport).
+  gated, not dropped): the share of clouds whose information was lost: lost in transport,
+  replaced in the one-slot queue while they would have updated the filter, or dropped by the
+  localizer (stale, no odometry, nothing valid). Replaced clouds that the rate limit would
+  have skipped anyway are reported apart (``node_clouds_superseded_but_gated``).
 * ``node_rss_growth_mb_1k_to_10k`` (full mode only): resident memory after 10,000 clouds minus
   after 1,000.
 
@@ -182,8 +184,10 @@ def _latency(rig: _Rig, clouds: list, repeats: int) -> tuple[list[float], list[f
 
 def _dropped(rig: _Rig, clouds: list, duration_s: float) -> dict:
     loc, node = rig.node.localizer, rig.node
-    taken0, received0 = loc.counters.clouds, node.counters.clouds_received
-    queue0 = node.counters.dropped_queue
+    lost0 = loc.counters.dropped
+    received0 = node.counters.clouds_received
+    queue0, gated0 = node.counters.dropped_queue, node.counters.superseded_gated
+    updates0 = loc.counters.updates
     period = 1.0 / (CLOUD_HZ * ODOM_PER_CLOUD)
     n_odom = int(duration_s * CLOUD_HZ * ODOM_PER_CLOUD)
     start = time.monotonic()
@@ -200,13 +204,17 @@ def _dropped(rig: _Rig, clouds: list, duration_s: float) -> dict:
             sent += 1
     rig.wait(lambda: node._slot is None)
     time.sleep(0.5)  # late deliveries
-    taken = loc.counters.clouds - taken0
+    transport = sent - (node.counters.clouds_received - received0)
+    queue = node.counters.dropped_queue - queue0
+    pipeline = loc.counters.dropped - lost0
     return {
-        'node_dropped_fraction_at_10hz': 1.0 - taken / sent,
+        'node_dropped_fraction_at_10hz': (transport + queue + pipeline) / sent,
         'node_clouds_sent_at_10hz': sent,
-        'node_clouds_lost_in_transport': sent - (node.counters.clouds_received - received0),
-        'node_clouds_dropped_in_queue': node.counters.dropped_queue - queue0,
-        'node_updates_at_10hz': loc.counters.updates,
+        'node_clouds_lost_in_transport': transport,
+        'node_clouds_dropped_in_queue': queue,
+        'node_clouds_dropped_stale_no_odom_invalid': pipeline,
+        'node_clouds_superseded_but_gated': node.counters.superseded_gated - gated0,
+        'node_updates_at_10hz': loc.counters.updates - updates0,
         'node_drop_duration_s': duration_s,
     }
 

@@ -8,6 +8,7 @@ here. The writers build rclpy messages: the filter estimate as ``PoseWithCovaria
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -30,6 +31,8 @@ LABEL_HEIGHT_M = 0.4
 LABEL_OFFSET_M = 0.6
 #: Sphere size: a radius of this many sigmas (scale = diameter).
 SPHERE_SIGMAS = 1.0
+#: CDR encapsulation header: little-endian plain CDR.
+CDR_LE_HEADER = bytes([0, 1, 0, 0])
 
 
 # ------------------------------------------------------------------------------ writers
@@ -70,6 +73,23 @@ def particles_to_msg(poses: np.ndarray, stamp: int, frame_id: str) -> PoseArray:
     msg.header.frame_id = frame_id
     msg.poses = [pose_to_msg(p) for p in np.asarray(poses, dtype=np.float64)]
     return msg
+
+
+def particles_to_cdr(poses: np.ndarray, stamp: int, frame_id: str) -> bytes:
+    """:func:`particles_to_msg` serialized directly (CDR, little-endian), for
+    ``publisher.publish(bytes)``: ~100x cheaper than building 1000 Python ``Pose`` objects.
+
+    Layout: encapsulation header, ``Header`` (int32 sec, uint32 nanosec, string), uint32
+    count, padding to 8 bytes (counted from after the encapsulation header), 7 float64 per pose.
+    """
+    arr = np.ascontiguousarray(np.asarray(poses, dtype='<f8').reshape(-1, 7))
+    ns = int(stamp)
+    frame = frame_id.encode() + b'\0'
+    body = struct.pack('<iII', ns // NS_PER_S, ns % NS_PER_S, len(frame)) + frame
+    body += bytes(-len(body) % 4) + struct.pack('<I', len(arr))
+    if len(arr):
+        body += bytes(-len(body) % 8)
+    return CDR_LE_HEADER + body + arr.tobytes()
 
 
 def mog_to_markers(mog: MoG, stamp: int, frame_id: str) -> MarkerArray:

@@ -68,6 +68,8 @@ class NodeCounters:
     clouds_received: int = 0
     clouds_rejected: int = 0    #: malformed PointCloud2 (logged, skipped)
     dropped_queue: int = 0      #: replaced in the one-slot queue before the worker took it
+    #: replaced too, but the rate limit would have skipped it anyway (gated, not a drop)
+    superseded_gated: int = 0
     odom_rejected: int = 0      #: non-finite / malformed odometry
     initialpose_rejected: int = 0
 
@@ -132,8 +134,11 @@ class LocalizerNode(Node):
                                     throttle_duration_sec=WARN_THROTTLE_S)
             return
         with self._cond:
-            if self._slot is not None:
-                self.counters.dropped_queue += 1
+            if self._slot is not None:  # replaced before the worker took it
+                if self.localizer.rate_limited(self._slot[0] / conversions.NS_PER_S):
+                    self.counters.superseded_gated += 1
+                else:
+                    self.counters.dropped_queue += 1
             self._slot = (stamp, points, t_received)
             self._cond.notify()
 
@@ -233,7 +238,7 @@ class LocalizerNode(Node):
 
     # ------------------------------------------------------------------ outputs
     def publish_particles(self, stamp_ns: int) -> None:
-        self.particles_pub.publish(conversions.particles_to_msg(
+        self.particles_pub.publish(conversions.particles_to_cdr(
             self.localizer.particle_poses(), stamp_ns, self.config.node.global_frame_id))
 
     def diagnostics(self) -> dict[str, Any]:
@@ -254,6 +259,7 @@ class LocalizerNode(Node):
             'clouds_rejected': self.counters.clouds_rejected,
             'dropped_scans': self.counters.dropped_queue + loc.dropped,
             'dropped_queue': self.counters.dropped_queue,
+            'superseded_gated': self.counters.superseded_gated,
             'dropped_stale': loc.dropped_stale,
             'dropped_no_odom': loc.dropped_no_odom,
             'dropped_invalid': loc.dropped_invalid,
