@@ -9,9 +9,10 @@ Implementation:
 
 * grid points are cell centres, ``min + spacing / 2 + k * spacing`` over the mesh bounds;
 * one downward ray per grid point from 1 m above the mesh, all intersections listed with
-  Open3D ``RaycastingScene.list_intersections`` in one call per chunk (measured faster than
-  re-casting ``cast_rays`` from just below each hit: 1.1x on the ``site`` world, 1.8x on a
-  simple box building; ``mesh-mcl bench --only floors`` reports ``floors_listing_speedup``);
+  Open3D ``RaycastingScene.list_intersections`` in one call per chunk (measured against
+  re-casting ``cast_rays`` from just below each hit: 1.0-1.1x on the ``site`` world, 1.8x on
+  a simple box building, so never slower and one call; ``mesh-mcl bench --only floors``
+  reports ``floors_listing_speedup``);
 * hits closer than :data:`COINCIDENT_M` along a line are one surface (a line through a shared
   edge reports both triangles; an IFC wall standing on a slab shares the slab's top plane);
 * a hit with nothing above it is not a floor point (roofs, open terrain).
