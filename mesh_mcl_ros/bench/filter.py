@@ -2,17 +2,19 @@
 
 * ``filter_step_ms_p50``: median wall time of ``ParticleFilter.step`` (motion, Eq. 4 weights
   including the MoG log-likelihood, systematic resampling, injection, DBSCAN estimate) with
-  N = 1000 over a global-localization run in the ``hall`` world: particles start from the pose
-  sampler, the synthetic MoG has a mode at the truth and 3 decoys (so the run covers the
-  spread-out, multi-modal and converged phases); the MoGs are made beforehand (the model is
-  not timed). ``_global`` / ``_converged`` split the steps by ``Estimate.converged``.
+  N = 1000 over global-localization runs in the ``site`` world (3 storeys, 9100 m^3):
+  particles start from the pose sampler; the synthetic MoG has a mode at the truth in 60 % of
+  the scans, a twin mode one storey away in all, and random decoys (so the runs cover the
+  spread-out, multi-modal and converged phases); the MoGs are
+  made beforehand (the model is not timed). The filter is re-initialised every 10 steps
+  (*Reinit*); ``_first`` / ``_tracking``: the steps right after an initialisation / the rest.
 * ``filter_step_ms_p50_n100k``: the same with N = 100,000 (``filter.dbscan_min_samples`` kept
   at its configured 100).
 * ``filter_part_*_ms_p50``: the parts of the N = 1000 step; ``dbscan_sklearn_ms_p50`` vs
   ``dbscan_grid_ms_p50`` on the same converged particle set, side by side.
 * ``scancontext_query_ms_p50``: one query (descriptor of a 4096-point scan, ring-key KD-tree,
   10 candidates x 60 shifts) against a database of ``eval.scancontext_db_size`` scans simulated
-  in ``hall`` (``--quick``: 200 scans).
+  in the same world (``--quick``: 200 scans).
 """
 
 from __future__ import annotations
@@ -31,14 +33,18 @@ from mesh_mcl_ros.config import Config
 log = logging.getLogger(__name__)
 
 #: World the benchmark runs in, and the walk: metres per step (1 Hz) and heading change.
-WORLD = 'hall'
+WORLD = 'site'
 STEP_M = 0.6
 TURN_RAD = 0.08
-#: Synthetic MoG: std-devs [xy, z] (m), noise on the true mode (m), decoys and weights.
+#: Synthetic MoG: std-devs [xy, z] (m) and noise on the true mode (m); the true mode is present
+#: in a share of the scans only; a "twin" decoy follows the truth one storey away (a
+#: self-similar building); the other decoys are random poses; mixture weights.
 MOG_SIGMAS = (0.5, 0.2)
 MOG_MEAN_NOISE_M = 0.15
-DECOY_WEIGHTS = (0.3, 0.2, 0.2)
-TRUE_WEIGHT = 0.3
+TRUE_MODE_PROB = 0.6
+TWIN_OFFSET_M = (0.0, 0.0, 3.0)
+REINIT_EVERY = 10
+TRUE_WEIGHT, TWIN_WEIGHT, DECOY_WEIGHTS = 0.3, 0.3, (0.2, 0.2)
 
 
 def _building(cfg: Config):
@@ -70,34 +76,47 @@ def _walk(building, steps: int, rng: np.random.Generator) -> np.ndarray:
 def _mogs(building, traj: np.ndarray, rng: np.random.Generator) -> list:
     from mesh_mcl_ros.model.mog import MoG
 
+    top = building.floor_points[:, 2].max()
     out = []
     for pose in traj:
-        decoys = building.sampler.sample(len(DECOY_WEIGHTS), rng)[:, :3]
-        means = np.vstack([pose[:3] + rng.normal(0.0, MOG_MEAN_NOISE_M, 3), decoys])
+        twin = pose[:3] + np.asarray(TWIN_OFFSET_M)
+        if twin[2] > top + 2.0:
+            twin = pose[:3] - np.asarray(TWIN_OFFSET_M)
+        decoys = building.sampler.sample(len(DECOY_WEIGHTS) + 1, rng)[:, :3]
+        true = pose[:3] + rng.normal(0.0, MOG_MEAN_NOISE_M, 3)
+        if rng.random() >= TRUE_MODE_PROB:
+            true = decoys[-1]
+        means = np.vstack([true, twin, decoys[:-1]])
         out.append(MoG(means, np.tile(MOG_SIGMAS, (len(means), 1)),
-                       [TRUE_WEIGHT, *DECOY_WEIGHTS]))
+                       [TRUE_WEIGHT, TWIN_WEIGHT, *DECOY_WEIGHTS]))
     return out
 
 
 def _run_filter(cfg: Config, building, steps: int, seed: int) -> tuple[list, list, object]:
-    """Time every step of one run: (ms per step, converged flag per step, the filter)."""
+    """Time every step of one run, re-initialised every REINIT_EVERY steps (the paper's
+    *Reinit* mode): (ms per step, whether it was the first step after an initialisation, the
+    filter)."""
     from mesh_mcl_ros.filter import ParticleFilter
 
     rng = np.random.default_rng(seed)
     traj = _walk(building, steps, rng)
     mogs = _mogs(building, traj, rng)
     pf = ParticleFilter(cfg.filter, cfg.motion, building.sampler.sample, rng)
-    times, converged = [], []
+    pf.step(geometry.IDENTITY, 0.0, mogs[0])       # warm-up: imports, caches
+    times, first = [], []
     for t in range(steps):
-        delta = geometry.IDENTITY if t == 0 else geometry.relative(traj[t - 1], traj[t])
+        fresh = t % REINIT_EVERY == 0
+        if fresh:
+            pf.initialize()
+        delta = geometry.IDENTITY if fresh else geometry.relative(traj[t - 1], traj[t])
         t0 = time.perf_counter()
-        est = pf.step(delta, 0.0 if t == 0 else 1.0, mogs[t])
+        est = pf.step(delta, 0.0 if fresh else 1.0, mogs[t])
         times.append((time.perf_counter() - t0) * 1e3)
-        converged.append(est.converged)
+        first.append(fresh)
     err = float(np.linalg.norm(est.position - traj[-1, :3]))
     log.info('filter N=%d: final error %.2f m, converged %s', cfg.filter.num_particles, err,
              est.converged)
-    return times, converged, pf
+    return times, first, pf
 
 
 def _median(values: list[float]) -> float | None:
@@ -162,23 +181,22 @@ def run(quick: bool) -> dict:
     cfg = Config()
     building = _building(cfg)
     steps = 20 if quick else 60
-    times, converged, pf = [], [], None
+    times, first, pf = [], [], None
     for seed in range(1 if quick else 3):
-        t, c, pf = _run_filter(cfg, building, steps, seed)
-        times += t[1:]          # the first step also pays one-off imports and caches
-        converged += c[1:]
+        t, f, pf = _run_filter(cfg, building, steps, seed)
+        times += t
+        first += f
     out = {
         'filter_step_ms_p50': _median(times),
         'filter_step_ms_p90': float(np.percentile(times, 90)),
-        'filter_step_ms_p50_global': _median([t for t, c in zip(times, converged) if not c]),
-        'filter_step_ms_p50_converged': _median([t for t, c in zip(times, converged) if c]),
-        'filter_converged_fraction': float(np.mean(converged)),
+        'filter_step_ms_p50_first': _median([t for t, f in zip(times, first) if f]),
+        'filter_step_ms_p50_tracking': _median([t for t, f in zip(times, first) if not f]),
     }
     mog = _mogs(building, pf.particles[:1], np.random.default_rng(9))[0]
     out.update(_parts(cfg, pf, mog, 10 if quick else 30))
     big = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter,
                                                               num_particles=100_000))
     t_big, _, _ = _run_filter(big, building, 4 if quick else 12, 0)
-    out['filter_step_ms_p50_n100k'] = _median(t_big[1:])
+    out['filter_step_ms_p50_n100k'] = _median(t_big)
     out.update(_scancontext_query(cfg, building, quick))
     return out

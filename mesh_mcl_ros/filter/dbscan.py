@@ -253,7 +253,8 @@ def _join_components_within_reach(grid: _Grid, x: np.ndarray, core: np.ndarray,
                                  distance_upper_bound=eps * (1.0 + 1e-12))
         if np.any(dist <= eps):
             parent[max(ra, rb)] = min(ra, rb)
-    roots = np.array([find(c) for c in range(len(parent))])
+    roots = np.arange(len(parent))
+    roots[used] = [find(int(c)) for c in used]
     return roots[comp]
 
 
