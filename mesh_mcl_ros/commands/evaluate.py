@@ -1,0 +1,207 @@
+"""``mesh-mcl evaluate``: the paper's Tables I and II (and the recovery experiment) on a world
+or a mesh.
+
+    mesh-mcl evaluate --world NAME|--mesh FILE --model FILE [--model-conf FILE]
+                      [--diffusion FILE] [--as-built LEVEL] [--out DIR] [--quick] [--json]
+                      [--seed S] [--steps N] [--trajectories N] [--set SECTION.KEY=VALUE ...]
+
+Every model file is assigned to the method its metadata names (``head`` diffusion ->
+``diffusion``; decoder with ``confidence`` -> ``decoder_conf``, without -> ``decoder``);
+``--model-conf`` / ``--diffusion`` must hold that kind of model. ``random`` and ``scancontext``
+are built from the map. A method without a file is left out of the results and listed in
+``meta.missing`` with the reason. With ``--json`` stdout carries only the results object;
+logs and progress bars go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: Seed sub-streams of the command (``numpy.random.default_rng([seed, TAG])``).
+SEQUENCE_STREAM = 10
+BASELINE_STREAM = 11
+#: Why a model-backed method is absent when no file provides it.
+MISSING_REASONS = {
+    'diffusion': 'no diffusion model given (pass --diffusion FILE)',
+    'decoder': 'no plain decoder model given (pass --model FILE of a decoder trained with '
+               'model.confidence=false)',
+    'decoder_conf': 'no confidence decoder given (pass --model-conf FILE, or --model FILE of '
+                    'a decoder trained with model.confidence=true)',
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser('evaluate', help='place recognition + MCL tables (paper Tables I, II)',
+                       description=__doc__.split('\n\n')[0])
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument('--world', metavar='NAME', help='benchmark world (mesh-mcl world list)')
+    where.add_argument('--mesh', metavar='FILE', help='building mesh / IFC file')
+    p.add_argument('--model', required=True, metavar='FILE',
+                   help='exported model (its metadata says which method it is)')
+    p.add_argument('--model-conf', metavar='FILE', help='exported confidence decoder')
+    p.add_argument('--diffusion', metavar='FILE', help='exported diffusion model')
+    p.add_argument('--as-built', metavar='LEVEL',
+                   help='as-built variant of the query scans: none, light, heavy '
+                        '(default eval.as_built_level)')
+    p.add_argument('--out', metavar='DIR', help='write results.json, tables.md, PNGs here')
+    p.add_argument('--quick', action='store_true',
+                   help='short run (minutes): few short trajectories, small ScanContext '
+                        'database, few recovery trials')
+    p.add_argument('--json', action='store_true', help='print the results JSON on stdout')
+    p.add_argument('--seed', type=int, help='evaluation seed (default eval.seed)')
+    p.add_argument('--steps', type=int, help='steps per trajectory (eval.steps_per_trajectory)')
+    p.add_argument('--trajectories', type=int, help='query trajectories (eval.num_trajectories)')
+    p.add_argument('--no-plots', action='store_true', help='skip the PNGs')
+    p.add_argument('--config', metavar='FILE', help='YAML config on top of the defaults')
+    p.add_argument('--set', nargs='*', default=[], metavar='SECTION.KEY=VALUE',
+                   help='config overrides, applied last')
+    p.set_defaults(func=run)
+
+
+def resolve_config(args: argparse.Namespace) -> Config:
+    """Defaults <- --config <- --quick <- --steps / --trajectories / --seed / --as-built <-
+    --set."""
+    from mesh_mcl_ros.evaluate import quick_config
+
+    cfg = Config.load(args.config) if args.config else Config()
+    if args.quick:
+        quick_config(cfg)
+    for name, value in (('eval.steps_per_trajectory', args.steps),
+                        ('eval.num_trajectories', args.trajectories), ('eval.seed', args.seed),
+                        ('eval.as_built_level', args.as_built)):
+        if value is not None:
+            cfg.set(name, value)
+    return cfg.override(args.set)
+
+
+def model_kind(path: str | Path) -> str:
+    """The method an exported model file stands for, from its metadata."""
+    from mesh_mcl_ros.model.export import load_exported
+
+    _, meta = load_exported(path)
+    if meta.get('head') == 'diffusion':
+        return 'diffusion'
+    return 'decoder_conf' if meta.get('confidence') else 'decoder'
+
+
+def assign_models(model: str | None, model_conf: str | None, diffusion: str | None
+                  ) -> dict[str, str]:
+    """``{method: file}`` for the given files (see the module docstring).
+
+    Raises:
+        ConfigError: a file holds another kind of model than its flag says, or two files
+        claim the same method.
+    """
+    out: dict[str, str] = {}
+    for flag, path, expected in (('--model', model, None), ('--model-conf', model_conf,
+                                                            'decoder_conf'),
+                                 ('--diffusion', diffusion, 'diffusion')):
+        if path is None:
+            continue
+        kind = model_kind(path)
+        if expected is not None and kind != expected:
+            raise ConfigError(f'{flag} {path} holds a "{kind}" model, not "{expected}"; pass it '
+                              'as --model (its metadata decides) or give the right file')
+        if kind in out:
+            raise ConfigError(f'{out[kind]} and {path} are both "{kind}" models; give one file '
+                              'per method')
+        out[kind] = str(path)
+    return out
+
+
+def build_sources(files: dict[str, str], map_building, cfg: Config, seed: int,
+                  progress: bool) -> tuple[dict, dict[str, str]]:
+    """Sources ``{method: ObservationSource}`` (baselines.factory) and ``{method: reason}``
+    of the model-backed methods left out."""
+    from mesh_mcl_ros.baselines import make_source
+
+    rng = np.random.default_rng([seed, BASELINE_STREAM])
+    sources = {name: make_source(name, cfg, map_building, rng=rng, progress=progress)
+               for name in ('random', 'scancontext')}
+    for name, path in files.items():
+        sources[name] = make_source(name, cfg, map_building, model_path=path)
+    missing = {m: why for m, why in MISSING_REASONS.items() if m not in sources}
+    return sources, missing
+
+
+def run(args: argparse.Namespace) -> int:
+    from mesh_mcl_ros.evaluate import evaluate
+    from mesh_mcl_ros.evaluation import make_query_sequences
+    from mesh_mcl_ros.evaluation.report import tables_markdown, write_outputs, write_plots
+    from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.worlds import as_built, load_building_mesh
+
+    cfg = resolve_config(args)
+    seed = cfg.eval.seed
+    progress = True
+    spec = args.world or args.mesh
+    dataset = args.world or Path(args.mesh).stem
+    files = assign_models(args.model, args.model_conf, args.diffusion)
+    log.info('models: %s', files)
+
+    map_mesh = load_building_mesh(spec)
+    map_building = Building.from_mesh(map_mesh, cfg)
+    level = cfg.eval.as_built_level
+    query_building = Building.from_mesh(as_built(map_mesh, level, seed), cfg)
+    sequences = make_query_sequences(query_building, cfg,
+                                     np.random.default_rng([seed, SEQUENCE_STREAM]),
+                                     progress=progress)
+    sources, missing = build_sources(files, map_building, cfg, seed, progress)
+    for name, why in missing.items():
+        log.warning('%s not evaluated: %s', name, why)
+    command = command_line(args)
+    meta = {'dataset': dataset, 'world': args.world, 'mesh': args.mesh, 'as_built': level,
+            'quick': bool(args.quick), 'models': files, 'command': command,
+            'mesh_fingerprint': map_building.mesh_map.fingerprint,
+            'query_sensor': _query_sensor_meta(cfg)}
+    result = evaluate(map_building, sequences, sources, cfg, seed, missing, meta, progress)
+    results = result.to_json()
+    if args.out:
+        pngs = [] if args.no_plots else write_plots(args.out, result, map_building, cfg)
+        written = write_outputs(args.out, results, cfg, command, dataset, pngs)
+        log.info('wrote %s and %d PNGs', ', '.join(str(p) for p in written), len(pngs))
+    if args.json:
+        json.dump(results, sys.stdout, indent=2)
+        sys.stdout.write('\n')
+    else:
+        sys.stdout.write(tables_markdown(results, dataset))
+    return 0
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command line that reproduces this run, rebuilt from the parsed arguments."""
+    parts = ['mesh-mcl', 'evaluate']
+    for flag in ('world', 'mesh', 'model', 'model_conf', 'diffusion', 'as_built', 'out',
+                 'seed', 'steps', 'trajectories', 'config'):
+        value = getattr(args, flag)
+        if value is not None:
+            parts += [f'--{flag.replace("_", "-")}', str(value)]
+    for flag in ('quick', 'json', 'no_plots'):
+        if getattr(args, flag):
+            parts.append(f'--{flag.replace("_", "-")}')
+    if args.set:
+        parts += ['--set', *args.set]
+    return ' '.join(shlex.quote(p) for p in parts)
+
+
+def _query_sensor_meta(cfg: Config) -> dict:
+    """The query sensor (sim-to-real gap) for ``meta``."""
+    from dataclasses import asdict
+
+    from mesh_mcl_ros.evaluation import query_sensor
+
+    sensor, noise = query_sensor(cfg)
+    return {'pattern': sensor.pattern, 'azimuth_steps': sensor.sim_azimuth_steps,
+            'height_offset_m': cfg.eval.query_height_offset_m, 'noise': asdict(noise)}

@@ -1,0 +1,183 @@
+"""The evaluation harness: the paper's Tables I and II and the recovery experiment.
+
+``evaluate`` takes query sequences (``evaluation.sequences.make_query_sequences``) and
+observation sources ``{name: source}`` with ``predict(points) -> MoG`` -- the CLI turns model
+files into sources, tests pass exact synthetic ones -- and returns an
+:class:`EvaluationResult` whose ``to_json()`` is the ``mesh-mcl evaluate --json`` object::
+
+    {"place_recognition": {METHOD: {"recall@4", "recall@2", "recall@1", "recall@0.5",
+                                    "mean_error_m"}},
+     "mcl": {"continuous": {METHOD: {...}}, "reinit": {METHOD: {...}}},
+     "recovery": {METHOD: {"with_injection": {"trials", "recovered_fraction", "mean_steps"},
+                           "without_injection": {...}}},
+     "meta": {...}}
+
+Each method's MoG is computed once per query and shared by all experiments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import logging
+import time
+from typing import Any, Mapping
+
+import numpy as np
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import ConfigError
+from mesh_mcl_ros.evaluation.mcl_runs import ModeRun, run_mode
+from mesh_mcl_ros.evaluation.methods import METHOD_ORDER, Method, make_methods, predict_all
+from mesh_mcl_ros.evaluation.place_recognition import place_errors, query_positions
+from mesh_mcl_ros.evaluation.recovery import RecoveryRun, plan_trials, run_recovery
+from mesh_mcl_ros.evaluation.sequences import QuerySequence, storey_of
+from mesh_mcl_ros.metrics import summarize_errors
+
+log = logging.getLogger(__name__)
+
+#: ``--quick``: what shrinks so a run takes minutes on two CPU cores (short trajectories, a
+#: small ScanContext++ database, few recovery trials).
+QUICK_OVERRIDES = {
+    'eval.num_trajectories': 2,
+    'eval.steps_per_trajectory': 30,
+    'eval.scancontext_db_size': 200,
+    'eval.recovery_trials': 4,
+    'eval.recovery_budget_steps': 15,
+}
+#: Methods drawn in the particle-snapshot plots, first present wins.
+SNAPSHOT_PREFERENCE = ('decoder_conf', 'decoder', 'diffusion', 'scancontext', 'random')
+
+
+@dataclass
+class EvaluationResult:
+    """Everything the tables and plots need.
+
+    place_errors / betas: ``{method: (Q,)}`` per query (sequences concatenated, in order of
+    ``queries`` (Q, 3) truth positions); continuous / reinit: ``{method: ModeRun}``;
+    recovery: ``{method: {'with_injection' | 'without_injection': RecoveryRun}}``.
+    """
+
+    methods: list[str]
+    radii_m: list[float]
+    place_errors: dict[str, np.ndarray]
+    betas: dict[str, np.ndarray]
+    continuous: dict[str, ModeRun]
+    reinit: dict[str, ModeRun]
+    recovery: dict[str, dict[str, RecoveryRun]]
+    queries: np.ndarray
+    sequences: list[QuerySequence]
+    snapshot_method: str | None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """The DESIGN.md object (plain floats, ``None`` for undefined means)."""
+        def table(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+            return {m: summarize_errors(errors[m], self.radii_m) for m in self.methods}
+
+        return {
+            'place_recognition': table(self.place_errors),
+            'mcl': {
+                'continuous': table({m: r.all_errors() for m, r in self.continuous.items()}),
+                'reinit': table({m: r.all_errors() for m, r in self.reinit.items()}),
+            },
+            'recovery': {m: {k: run.summary() for k, run in self.recovery[m].items()}
+                         for m in self.methods},
+            'meta': self.meta,
+        }
+
+
+def snapshot_plan(sequences: list[QuerySequence], floor_heights: np.ndarray, cfg: Config
+                  ) -> dict[int, list[int]]:
+    """``{sequence: [1-based steps]}``: per storey the sequence with most steps on it, at
+    ``eval.plot_snapshots`` evenly spaced steps."""
+    plan: dict[int, list[int]] = {}
+    counts = np.array([np.bincount(storey_of(seq.truth[:, :3], floor_heights,
+                                             cfg.poses.height_mean_m),
+                                   minlength=len(floor_heights)) for seq in sequences])
+    for j in range(len(floor_heights)):
+        if counts[:, j].max() == 0:
+            continue
+        s = int(np.argmax(counts[:, j]))
+        n = len(sequences[s])
+        steps = np.unique(np.round(np.linspace(1, n, cfg.eval.plot_snapshots)).astype(int))
+        plan[s] = [int(k) for k in steps]
+    return plan
+
+
+def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str, Any],
+             cfg: Config, seed: int | None = None, missing: Mapping[str, str] | None = None,
+             meta: Mapping[str, Any] | None = None, progress: bool = True
+             ) -> EvaluationResult:
+    """Run place recognition, MCL Continuous / Reinit and recovery for every source.
+
+    map_building: ``mesh.Building`` of the map (filter initialisation = its pose sampler,
+    storeys, floor points); sequences: query sequences; sources: ``{method: source}``;
+    seed: evaluation seed (default ``eval.seed``), identical streams for every method;
+    missing: ``{method: reason}`` of methods not evaluated (listed in ``meta.missing``).
+    """
+    t0 = time.perf_counter()
+    ev = cfg.eval
+    seed = ev.seed if seed is None else seed
+    if not sources:
+        raise ConfigError('no observation source to evaluate; give at least one method')
+    if min(len(s) for s in sequences) < ev.reinit_every:
+        raise ConfigError(f'sequences need at least eval.reinit_every={ev.reinit_every} steps '
+                          'for the Reinit mode; raise eval.steps_per_trajectory')
+    methods = make_methods(sources)
+    sampler = map_building.sampler.sample
+    heights = np.asarray(map_building.floor_heights(), float).reshape(-1)
+    snap_method = next((m for m in SNAPSHOT_PREFERENCE if m in sources), methods[0].name)
+    snap_plan = snapshot_plan(sequences, heights, cfg)
+    trials = plan_trials(sequences, map_building.floor_points, cfg, seed)
+    if cfg.filter.inject_k == 0:
+        log.warning('filter.inject_k = 0: the recovery runs "with injection" inject nothing')
+
+    pr, betas, cont, reinit, recovery = {}, {}, {}, {}, {}
+    for method in methods:
+        name = method.name
+        preds = predict_all(method, sequences, progress)
+        pr[name] = place_errors(preds, sequences)
+        betas[name] = preds.betas()
+        cont[name] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
+                              snap_plan if name == snap_method else None, progress)
+        reinit[name] = run_mode(method, preds, sequences, cfg, sampler, seed, ev.reinit_every,
+                                progress=progress)
+        recovery[name] = {
+            label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed, k,
+                                progress)
+            for label, k in (('with_injection', cfg.filter.inject_k), ('without_injection', 0))
+        }
+        log.info('%s: place recognition mean error %.2f m, continuous %.2f m', name,
+                 float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())))
+
+    names = [m.name for m in methods]
+    info = {
+        'seed': seed,
+        'methods': names,
+        'missing': dict(missing or {}),
+        'num_trajectories': len(sequences),
+        'steps_per_trajectory': [len(s) for s in sequences],
+        'num_queries': int(sum(len(s) for s in sequences)),
+        'rate_hz': ev.rate_hz,
+        'reinit_every': ev.reinit_every,
+        'reinit_scored_steps': sorted({int(k) for r in reinit.values() for st in r.steps
+                                       for k in st}),
+        'recovery': {'trials': len(trials), 'budget_steps': ev.recovery_budget_steps,
+                     'radius_m': ev.recovery_radius_m, 'inject_k': cfg.filter.inject_k},
+        'snapshot_method': snap_method,
+        'paper_order': [m for m in METHOD_ORDER if m in names],
+        'elapsed_s': round(time.perf_counter() - t0, 2),
+    }
+    info.update(meta or {})
+    return EvaluationResult(names, list(ev.recall_radii_m), pr, betas, cont, reinit, recovery,
+                            query_positions(sequences), sequences, snap_method, info)
+
+
+def quick_config(cfg: Config) -> Config:
+    """Apply :data:`QUICK_OVERRIDES` to ``cfg`` (in place) and return it."""
+    for name, value in QUICK_OVERRIDES.items():
+        cfg.set(name, value)
+    return cfg
+
+
+__all__ = ['EvaluationResult', 'Method', 'QUICK_OVERRIDES', 'evaluate', 'quick_config']

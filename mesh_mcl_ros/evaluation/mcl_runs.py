@@ -1,0 +1,121 @@
+"""MCL evaluation runs (paper Table II): *Continuous* and *Reinit*.
+
+*Continuous*: the filter is initialised once per sequence and scored at every step.
+*Reinit*: it is re-initialised every ``eval.reinit_every`` steps and scored at the last step of
+each segment, i.e. at steps R, 2R, ... (1-based; R = 10 in the paper: "reinitialized every 10
+steps and metrics are reported at step 10"). A trailing segment shorter than R is not scored.
+
+Every method sees the same sequences, the same odometry and the same filter seeds (one per
+sequence and mode), so differences come from the observation model alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import Config, FilterConfig
+from mesh_mcl_ros.evaluation.methods import Method, Predictions
+from mesh_mcl_ros.evaluation.sequences import QuerySequence
+
+#: Sub-stream tags of the evaluation seed (``numpy.random.default_rng([seed, TAG, ...])``).
+CONTINUOUS_STREAM = 1
+REINIT_STREAM = 2
+
+#: ``init_sampler(n, rng) -> (n, 7)`` sensor poses (``mesh.PoseSampler.sample``).
+InitSampler = Callable[[int, np.random.Generator], np.ndarray]
+
+
+@dataclass
+class Snapshot:
+    """The filter after step ``step`` (1-based): particle positions (N, 3), estimate (3,),
+    truth (3,), metres, map frame."""
+
+    step: int
+    particles: np.ndarray
+    estimate: np.ndarray
+    truth: np.ndarray
+
+
+@dataclass
+class ModeRun:
+    """One method in one mode: per sequence, the scored 1-based ``steps`` (S,) and the
+    position ``errors`` (S,) in metres; ``snapshots[s]`` for the sequences asked for."""
+
+    steps: list[np.ndarray]
+    errors: list[np.ndarray]
+    snapshots: dict[int, list[Snapshot]] = field(default_factory=dict)
+
+    def all_errors(self) -> np.ndarray:
+        """(sum S,) every scored error, sequences concatenated."""
+        return np.concatenate(self.errors) if self.errors else np.empty(0)
+
+
+def filter_config(method: Method, cfg: FilterConfig, **changes) -> FilterConfig:
+    """The filter section for ``method``: kappa = kappa_s2r, times beta for confidence models."""
+    return dataclasses.replace(cfg, use_confidence=method.use_confidence, **changes)
+
+
+def make_filter(method: Method, cfg: Config, init_sampler: InitSampler,
+                rng: np.random.Generator, **filter_changes):
+    """A fresh ``filter.ParticleFilter`` for ``method`` (``filter_changes`` edit its section)."""
+    from mesh_mcl_ros.filter import ParticleFilter
+
+    return ParticleFilter(filter_config(method, cfg.filter, **filter_changes), cfg.motion,
+                          init_sampler, rng)
+
+
+def step_inputs(seq: QuerySequence, t: int, fresh: bool) -> tuple[np.ndarray, float]:
+    """Odometry delta (7,) and dt (s) for step index t; a freshly initialised filter gets the
+    identity (its particles already stand for the current time)."""
+    if fresh or t == 0:
+        return geometry.IDENTITY.copy(), 0.0
+    return seq.deltas[t], float(seq.dt[t])
+
+
+def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence], cfg: Config,
+             init_sampler: InitSampler, seed: int, reinit_every: int | None,
+             snapshot_sequences: dict[int, list[int]] | None = None,
+             progress: bool = True) -> ModeRun:
+    """Run one method through every sequence.
+
+    reinit_every: None for *Continuous* (scored every step), R for *Reinit* (initialised at
+    steps 1, R+1, 2R+1, ..., scored at steps R, 2R, ...). snapshot_sequences: ``{s: [steps]}``
+    1-based steps of sequence s whose particles are kept for plots.
+    """
+    stream = CONTINUOUS_STREAM if reinit_every is None else REINIT_STREAM
+    snapshot_sequences = snapshot_sequences or {}
+    run = ModeRun([], [])
+    mode = 'continuous' if reinit_every is None else 'reinit'
+    total = sum(len(s) for s in sequences)
+    with tqdm(total=total, desc=f'mcl {mode} {method.name}', unit='step',
+              disable=not progress) as bar:
+        for s, seq in enumerate(sequences):
+            pf = make_filter(method, cfg, init_sampler, np.random.default_rng([seed, stream, s]))
+            steps, errors, snaps = [], [], []
+            wanted = set(snapshot_sequences.get(s, ()))
+            for t in range(len(seq)):
+                fresh = t == 0 or (reinit_every is not None and t % reinit_every == 0)
+                if fresh and t > 0:  # the constructor initialised it for t = 0
+                    pf.initialize()
+                delta, dt = step_inputs(seq, t, fresh)
+                est = pf.step(delta, dt, preds.mogs[s][t])
+                step = t + 1
+                position = np.asarray(est.position, float)
+                if reinit_every is None or step % reinit_every == 0:
+                    steps.append(step)
+                    errors.append(float(np.linalg.norm(position - seq.truth[t, :3])))
+                if step in wanted:
+                    snaps.append(Snapshot(step, np.array(pf.particles[:, :3], float),
+                                          position, seq.truth[t, :3].copy()))
+                bar.update()
+            run.steps.append(np.array(steps, int))
+            run.errors.append(np.array(errors, float))
+            if snaps:
+                run.snapshots[s] = snaps
+    return run

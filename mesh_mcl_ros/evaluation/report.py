@@ -1,0 +1,206 @@
+"""Files of an evaluation run: results.json, tables.md (laid out like the paper's Tables I and
+II, plus the recovery table), config.yaml (the resolved config) and a README.md naming the
+command that produced the folder."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.evaluation.methods import METHOD_LABELS
+from mesh_mcl_ros.evaluation.sequences import storey_of
+
+#: Decimals in tables.md (the paper prints two).
+TABLE_DECIMALS = 2
+#: Key of the mean-error column in a metrics row (DESIGN.md).
+ERROR_KEY = 'mean_error_m'
+#: Method whose beta is mapped in Fig. 5, first present wins (only the confidence model has a
+#: beta that varies).
+FIG5_PREFERENCE = ('decoder_conf', 'decoder', 'diffusion', 'scancontext', 'random')
+
+
+def _label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return '-'
+    return f'{float(value):.{TABLE_DECIMALS}f}'
+
+
+def _column_names(rows: dict[str, dict[str, float]]) -> list[str]:
+    """Metric keys in the order the rows carry them (recalls by radius, then the error)."""
+    first = next(iter(rows.values()))
+    return list(first)
+
+
+def _best(values: list[Any], key: str) -> Any:
+    """Best value of a column: lowest error, highest recall (None when nothing is defined)."""
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return None
+    return min(vals) if key == ERROR_KEY else max(vals)
+
+
+def _cell(value: Any, best: Any) -> str:
+    text = _fmt(value)
+    if value is not None and best is not None and round(value, TABLE_DECIMALS) == \
+            round(best, TABLE_DECIMALS):
+        return f'**{text}**'
+    return text
+
+
+def _header_name(key: str) -> str:
+    if key == ERROR_KEY:
+        return 'Error [m] ↓'
+    return key.replace('recall@', 'Recall@') + ' m ↑'
+
+
+def place_recognition_table(pr: dict[str, dict[str, float]], dataset: str) -> str:
+    """Markdown Table I: one row per method, recalls and mean error of the MAP estimate."""
+    keys = _column_names(pr)
+    lines = ['| Dataset | Model | ' + ' | '.join(_header_name(k) for k in keys) + ' |',
+             '|---|---|' + '---:|' * len(keys)]
+    best = {k: _best([row[k] for row in pr.values()], k) for k in keys}
+    for i, (method, row) in enumerate(pr.items()):
+        cells = ' | '.join(_cell(row[k], best[k]) for k in keys)
+        lines.append(f'| {dataset if i == 0 else ""} | {_label(method)} | {cells} |')
+    return '\n'.join(lines)
+
+
+def mcl_table(cont: dict[str, dict[str, float]], reinit: dict[str, dict[str, float]],
+              dataset: str) -> str:
+    """Markdown Table II: per metric a Cont. and a Reinit column, one row per method."""
+    keys = _column_names(cont)
+    head = ' | '.join(f'{_header_name(k)} Cont. | {_header_name(k)} Reinit' for k in keys)
+    lines = [f'| Dataset | Model | {head} |', '|---|---|' + '---:|' * (2 * len(keys))]
+    best = {(k, mode): _best([rows[m][k] for m in rows], k)
+            for k in keys for mode, rows in (('c', cont), ('r', reinit))}
+    for i, method in enumerate(cont):
+        cells = ' | '.join(f'{_cell(cont[method][k], best[(k, "c")])} | '
+                           f'{_cell(reinit[method][k], best[(k, "r")])}' for k in keys)
+        lines.append(f'| {dataset if i == 0 else ""} | {_label(method)} | {cells} |')
+    return '\n'.join(lines)
+
+
+def recovery_table(recovery: dict[str, dict[str, dict]], dataset: str) -> str:
+    """Markdown recovery table: recovered fraction and mean steps, with / without injection."""
+    lines = ['| Dataset | Model | Recovered w/ injection ↑ | Steps w/ injection ↓ | '
+             'Recovered w/o injection | Steps w/o injection |',
+             '|---|---|---:|---:|---:|---:|']
+    for i, (method, runs) in enumerate(recovery.items()):
+        w, wo = runs['with_injection'], runs['without_injection']
+        lines.append(f'| {dataset if i == 0 else ""} | {_label(method)} | '
+                     f'{_fmt(w["recovered_fraction"])} | {_fmt(w["mean_steps"])} | '
+                     f'{_fmt(wo["recovered_fraction"])} | {_fmt(wo["mean_steps"])} |')
+    return '\n'.join(lines)
+
+
+def tables_markdown(results: dict[str, Any], dataset: str) -> str:
+    """The whole tables.md text for a results object (``EvaluationResult.to_json()``)."""
+    meta = results.get('meta', {})
+    rec = meta.get('recovery', {})
+    parts = [
+        f'# Evaluation on {dataset}', '',
+        f'{meta.get("num_trajectories", "?")} query trajectories, {meta.get("num_queries", "?")}'
+        f' scans at {meta.get("rate_hz", "?")} Hz, as-built level '
+        f'`{meta.get("as_built", "?")}`, seed {meta.get("seed", "?")}.', '',
+        '## Table I: place recognition', '',
+        'Recall: fraction of maximum-likelihood positions within the radius.', '',
+        place_recognition_table(results['place_recognition'], dataset), '',
+        '## Table II: Monte Carlo localization', '',
+        '*Continuous*: initialised once, scored every step. *Reinit*: re-initialised every '
+        f'{meta.get("reinit_every", 10)} steps, scored at the last step of each segment.', '',
+        mcl_table(results['mcl']['continuous'], results['mcl']['reinit'], dataset), '',
+        '## Recovery from mode collapse', '',
+        f'All particles forced onto a wrong pose; recovered = estimate within '
+        f'{rec.get("radius_m", "?")} m within {rec.get("budget_steps", "?")} steps '
+        f'({rec.get("trials", "?")} trials; injection k = {rec.get("inject_k", "?")}).', '',
+        recovery_table(results['recovery'], dataset), '',
+    ]
+    missing = meta.get('missing') or {}
+    if missing:
+        parts += ['## Not evaluated', ''] + [f'- {m}: {why}' for m, why in missing.items()]
+        parts.append('')
+    return '\n'.join(parts)
+
+
+def readme_markdown(command: str, results: dict[str, Any], pngs: list[str]) -> str:
+    """README.md of the output folder: the command that produced it and what each file is."""
+    lines = [
+        '# mesh-mcl evaluation run', '',
+        'Produced by:', '', '```', command, '```', '',
+        '- `results.json`: the figures (same object as `--json` on stdout)',
+        '- `tables.md`: the paper’s Tables I and II and the recovery table',
+        '- `config.yaml`: the resolved configuration of the run',
+    ]
+    lines += [f'- `{p}`' for p in pngs]
+    lines += ['', f'Methods: {", ".join(results["meta"].get("methods", []))}.']
+    missing = results['meta'].get('missing') or {}
+    if missing:
+        lines.append(f'Not evaluated: {", ".join(missing)} (see tables.md).')
+    return '\n'.join(lines) + '\n'
+
+
+def write_outputs(out_dir: str | Path, results: dict[str, Any], cfg: Config, command: str,
+                  dataset: str, pngs: list[str]) -> list[Path]:
+    """Write results.json, tables.md, config.yaml and README.md into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / 'results.json', out / 'tables.md', out / 'config.yaml', out / 'README.md']
+    files[0].write_text(json.dumps(results, indent=2) + '\n')
+    files[1].write_text(tables_markdown(results, dataset))
+    cfg.dump(files[2])
+    files[3].write_text(readme_markdown(command, results, pngs))
+    return files
+
+
+def storeys(building) -> np.ndarray:
+    """(S,) storey floor heights of ``building`` (the lowest floor point when none stands
+    out)."""
+    heights = np.asarray(building.floor_heights(), float).reshape(-1)
+    return heights if len(heights) else np.array([float(building.floor_points[:, 2].min())])
+
+
+def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]:
+    """The run's PNGs (names relative to ``out_dir``): ``beta_error_<method>.png`` (Fig. 5) for
+    the confidence model (else the first MoG model), ``particles_storey<j>.png`` per storey
+    with snapshots, and ``recall_curves.png``."""
+    from mesh_mcl_ros.plots import eval_plots
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    mesh = building.mesh_map.to_trimesh()
+    heights = storeys(building)
+    spacing = cfg.floors.grid_spacing_m
+    height = cfg.poses.height_mean_m
+    names = []
+    fig5 = next((m for m in FIG5_PREFERENCE if m in result.methods), result.methods[0])
+    ids = storey_of(result.queries, heights, height)
+    eval_plots.plot_beta_error_map(
+        out / f'beta_error_{fig5}.png', mesh, building.floor_points, heights, result.queries,
+        ids, result.place_errors[fig5], result.betas[fig5], _label(fig5),
+        cfg.eval.plot_error_max_m, spacing)
+    names.append(f'beta_error_{fig5}.png')
+    snaps = result.continuous[result.snapshot_method].snapshots
+    for s, shots in sorted(snaps.items()):
+        traj = result.sequences[s].truth[:, :3]
+        j = int(np.bincount(storey_of(traj, heights, height)).argmax())
+        name = f'particles_storey{j}_seq{s}.png'
+        eval_plots.plot_particle_snapshots(out / name, mesh, building.floor_points,
+                                           float(heights[j]), traj, shots,
+                                           _label(result.snapshot_method), spacing)
+        names.append(name)
+    eval_plots.plot_recall_curves(
+        out / 'recall_curves.png',
+        {'place recognition': result.place_errors,
+         'MCL continuous': {m: r.all_errors() for m, r in result.continuous.items()},
+         'MCL reinit': {m: r.all_errors() for m, r in result.reinit.items()}},
+        {m: _label(m) for m in result.methods}, cfg.eval.recall_radii_m)
+    names.append('recall_curves.png')
+    return names

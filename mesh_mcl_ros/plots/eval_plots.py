@@ -1,0 +1,122 @@
+"""Figures of an evaluation run (PNG, matplotlib ``Figure`` without pyplot state).
+
+* :func:`plot_beta_error_map`: paper Fig. 5 -- per storey two panels at the query positions,
+  the place-recognition error colour-coded 0-``max_error_m`` and the confidence beta 0-1.
+* :func:`plot_particle_snapshots`: per storey the trajectory, the particles and the estimate
+  at a few steps of the *Continuous* run.
+* :func:`plot_recall_curves`: recall versus radius per method (place recognition and MCL).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+from matplotlib.figure import Figure
+import numpy as np
+import trimesh
+
+from mesh_mcl_ros.plots.floorplan import (
+    DPI, STOREY_BAND_M, draw_floorplan, overlay_points, overlay_trajectory)
+
+#: Panel size of the floor-plan figures, inches.
+PANEL_IN = 5.0
+#: Radii of the recall curves: 0 to this many metres ...
+CURVE_MAX_RADIUS_M = 6.0
+#: ... in this many samples.
+CURVE_SAMPLES = 121
+#: Marker sizes (points^2) of queries and particles.
+QUERY_SIZE = 14.0
+PARTICLE_SIZE = 2.0
+
+
+def _on_storey(positions: np.ndarray, storey_ids: np.ndarray, j: int) -> np.ndarray:
+    return np.asarray(positions)[np.asarray(storey_ids) == j]
+
+
+def plot_beta_error_map(path: str | Path, mesh: trimesh.Trimesh, floor_points: np.ndarray,
+                        floor_heights: np.ndarray, queries: np.ndarray, storey_ids: np.ndarray,
+                        errors: np.ndarray, betas: np.ndarray, method: str,
+                        max_error_m: float = 4.0, grid_spacing_m: float = 0.1) -> Path:
+    """Paper Fig. 5 for one method: row j = storey j; left the place-recognition error (m,
+    colour scale 0..max_error_m), right beta (0..1), both at the query positions (Q, 3)
+    assigned to storeys by ``storey_ids`` (Q,)."""
+    heights = np.asarray(floor_heights, float).reshape(-1)
+    fig = Figure(figsize=(2 * PANEL_IN + 1.5, PANEL_IN * len(heights)))
+    for j, z in enumerate(heights):
+        q = _on_storey(queries, storey_ids, j)
+        for col, (values, vmax, cmap, label) in enumerate((
+                (_on_storey(errors, storey_ids, j), max_error_m, 'viridis_r', 'error [m]'),
+                (_on_storey(betas, storey_ids, j), 1.0, 'magma', 'beta'))):
+            ax = fig.add_subplot(len(heights), 2, 2 * j + col + 1)
+            draw_floorplan(ax, mesh, float(z), floor_points, grid_spacing_m)
+            sc = ax.scatter(q[:, 0], q[:, 1], c=values, s=QUERY_SIZE, cmap=cmap, vmin=0.0,
+                            vmax=vmax, zorder=4, edgecolors='none')
+            fig.colorbar(sc, ax=ax, label=label, shrink=0.8)
+            ax.set_title(f'{method}: {label}, storey {j} (z = {z:.1f} m)', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    return Path(path)
+
+
+def plot_particle_snapshots(path: str | Path, mesh: trimesh.Trimesh, floor_points: np.ndarray,
+                            floor_z: float, trajectory: np.ndarray, snapshots: Sequence,
+                            method: str, grid_spacing_m: float = 0.1) -> Path:
+    """One panel per snapshot (``evaluation.mcl_runs.Snapshot``: step, particles (N, 3),
+    estimate (3,), truth (3,)) over the plan of the storey at ``floor_z``: the trajectory
+    (T, 3), particles on this storey in black (others grey), truth orange, estimate green."""
+    n = max(len(snapshots), 1)
+    fig = Figure(figsize=(PANEL_IN * n, PANEL_IN + 0.5))
+    for i, snap in enumerate(snapshots):
+        ax = fig.add_subplot(1, n, i + 1)
+        draw_floorplan(ax, mesh, floor_z, floor_points, grid_spacing_m)
+        overlay_trajectory(ax, trajectory, color='tab:blue', linewidth=0.8)
+        parts = np.asarray(snap.particles)
+        here = np.abs(parts[:, 2] - floor_z) < STOREY_BAND_M + 1.0
+        overlay_points(ax, parts[~here], color='0.6', size=PARTICLE_SIZE)
+        overlay_points(ax, parts[here], color='k', size=PARTICLE_SIZE, label='particles')
+        overlay_points(ax, np.asarray(snap.truth)[None], color='tab:orange', size=60.0,
+                       label='truth', marker='*')
+        overlay_points(ax, np.asarray(snap.estimate)[None], color='tab:green', size=40.0,
+                       label='estimate')
+        err = float(np.linalg.norm(np.asarray(snap.estimate) - np.asarray(snap.truth)))
+        ax.set_title(f'{method}, step {snap.step}: error {err:.2f} m', fontsize=9)
+        if i == 0:
+            ax.legend(loc='upper right', fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    return Path(path)
+
+
+def recall_curve(errors: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Fraction of ``errors`` (E,) within each radius (R,) -> (R,)."""
+    e = np.sort(np.asarray(errors, float))
+    if len(e) == 0:
+        return np.zeros(len(radii))
+    return np.searchsorted(e, np.asarray(radii, float), side='right') / len(e)
+
+
+def plot_recall_curves(path: str | Path, panels: Mapping[str, Mapping[str, np.ndarray]],
+                       labels: Mapping[str, str] | None = None,
+                       marks_m: Sequence[float] = (4.0, 2.0, 1.0, 0.5)) -> Path:
+    """One panel per experiment (``{title: {method: errors (E,) m}}``), recall against radius
+    0..CURVE_MAX_RADIUS_M, one curve per method; the table radii ``marks_m`` as dotted lines."""
+    radii = np.linspace(0.0, CURVE_MAX_RADIUS_M, CURVE_SAMPLES)
+    labels = labels or {}
+    fig = Figure(figsize=(PANEL_IN * len(panels), PANEL_IN * 0.8))
+    for i, (title, by_method) in enumerate(panels.items()):
+        ax = fig.add_subplot(1, len(panels), i + 1)
+        for method, errors in by_method.items():
+            ax.plot(radii, recall_curve(errors, radii), label=labels.get(method, method))
+        for r in marks_m:
+            ax.axvline(r, color='0.7', linestyle=':', linewidth=0.8)
+        ax.set_xlim(0.0, CURVE_MAX_RADIUS_M)
+        ax.set_ylim(0.0, 1.02)
+        ax.set_xlabel('radius [m]')
+        ax.set_ylabel('recall')
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc='lower right')
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    return Path(path)

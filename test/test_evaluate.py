@@ -1,0 +1,231 @@
+"""The evaluation harness on a tiny two-storey building with exact synthetic sources.
+
+An oracle source (a MoG centred on the true sensor position of each query scan) must score
+recall@1 ~ 1 and a random source must score low: the harness has to tell a perfect method
+from a useless one. Also checked: Reinit scoring steps, the DESIGN.md JSON keys, tables.md,
+the PNGs, and recovery with / without hypothesis injection.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from PIL import Image
+import pytest
+import trimesh
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import ConfigError
+from mesh_mcl_ros.evaluate import evaluate
+from mesh_mcl_ros.evaluation import make_query_sequences
+from mesh_mcl_ros.evaluation.recovery import wrong_position
+from mesh_mcl_ros.evaluation.report import write_outputs, write_plots
+from mesh_mcl_ros.mesh import Building
+from mesh_mcl_ros.model import MoG
+
+METRIC_KEYS = ['recall@4', 'recall@2', 'recall@1', 'recall@0.5', 'mean_error_m']
+LENGTH, WIDTH, STOREY = 10.0, 6.0, 3.2
+STEPS = 25
+
+
+def _box(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    box = trimesh.creation.box(extents=hi - lo)
+    box.apply_translation((lo + hi) / 2)
+    return box
+
+
+def two_storey_mesh(slab: float = 0.2, wall: float = 0.2) -> trimesh.Trimesh:
+    """Two identical 10 m x 6 m storeys (slabs at z = 0 and 3.2 m), a pillar through both."""
+    top = 2 * STOREY
+    parts = [_box([0, 0, k * STOREY - slab], [LENGTH, WIDTH, k * STOREY]) for k in range(3)]
+    parts += [_box([0, 0, -slab], [wall, WIDTH, top]),
+              _box([LENGTH - wall, 0, -slab], [LENGTH, WIDTH, top]),
+              _box([0, 0, -slab], [LENGTH, wall, top]),
+              _box([0, WIDTH - wall, -slab], [LENGTH, WIDTH, top]),
+              _box([3.0, 2.0, -slab], [3.6, 2.6, top])]
+    return trimesh.util.concatenate(parts)
+
+
+def tiny_config() -> Config:
+    return Config().override([
+        'sensor.pattern=velodyne_vlp16', 'sensor.sim_azimuth_steps=180',
+        'eval.query_azimuth_steps=120', 'preprocess.num_points=256',
+        'filter.num_particles=300', 'filter.dbscan_min_samples=30',
+        'eval.num_trajectories=2', f'eval.steps_per_trajectory={STEPS}',
+        'eval.recovery_trials=3', 'eval.recovery_budget_steps=8', 'eval.plot_snapshots=3',
+    ])
+
+
+class OracleSource:
+    """Exact observation model: a MoG centred on the true position of each known scan."""
+
+    def __init__(self, sequences, sigma_m: float = 0.3) -> None:
+        self.truth = {scan.tobytes(): pose[:3] for seq in sequences
+                      for scan, pose in zip(seq.scans, seq.truth)}
+        self.sigma_m = sigma_m
+
+    def predict(self, points: np.ndarray) -> MoG:
+        mean = self.truth[np.asarray(points).tobytes()]
+        return MoG(mean[None], [[self.sigma_m, self.sigma_m]], [1.0], beta=0.9)
+
+
+class UselessSource:
+    """Ignores the scan: five uniform random poses of the building."""
+
+    def __init__(self, building: Building, rng: np.random.Generator) -> None:
+        self.building, self.rng = building, rng
+
+    def predict(self, points: np.ndarray) -> MoG:
+        return MoG.from_hypotheses(self.building.sampler.sample(5, self.rng)[:, :3], 0.5)
+
+
+@pytest.fixture(scope='module')
+def setup():
+    cfg = tiny_config()
+    building = Building.from_mesh(two_storey_mesh(), cfg)
+    sequences = make_query_sequences(building, cfg, np.random.default_rng(7), progress=False)
+    sources = {'decoder_conf': OracleSource(sequences),
+               'random': UselessSource(building, np.random.default_rng(3))}
+    result = evaluate(building, sequences, sources, cfg, seed=5,
+                      missing={'diffusion': 'no file'}, progress=False)
+    return cfg, building, sequences, result
+
+
+def test_sequences_follow_the_config(setup):
+    cfg, building, sequences, _ = setup
+    assert len(sequences) == 2
+    for seq in sequences:
+        assert seq.truth.shape == (STEPS, 7) and seq.scans.shape == (STEPS, 256, 3)
+        assert np.allclose(np.diff(seq.stamps), 1.0 / cfg.eval.rate_hz)
+        assert np.allclose(seq.deltas[0], [0, 0, 0, 0, 0, 0, 1])
+        # sensor at the planned height (+ the query mounting offset) above a slab
+        height = cfg.poses.height_mean_m + cfg.eval.query_height_offset_m
+        ground = seq.truth[:, 2] - height
+        assert np.min(np.abs(ground[:, None] - [0.0, STOREY]), axis=1).max() < 0.05
+        # noisy odometry: close to, but not exactly, the true increments
+        step = np.linalg.norm(np.diff(seq.truth[:, :3], axis=0), axis=1)
+        odom = np.linalg.norm(seq.deltas[1:, :3], axis=1)
+        assert np.abs(odom - step).max() < 1.0
+        assert np.abs(odom - step).max() > 1e-4
+
+
+def test_harness_separates_perfect_from_useless(setup):
+    _, _, _, result = setup
+    out = result.to_json()
+    pr, cont = out['place_recognition'], out['mcl']['continuous']
+    assert pr['decoder_conf']['recall@1'] == pytest.approx(1.0)
+    assert pr['decoder_conf']['mean_error_m'] == pytest.approx(0.0, abs=1e-9)
+    assert cont['decoder_conf']['recall@1'] >= 0.9
+    assert out['mcl']['reinit']['decoder_conf']['recall@1'] >= 0.9
+    assert pr['random']['recall@1'] < 0.3
+    assert cont['random']['recall@1'] < 0.3
+    assert pr['random']['mean_error_m'] > 2.0
+    assert result.betas['decoder_conf'] == pytest.approx(np.full(2 * STEPS, 0.9))
+
+
+def test_reinit_scored_exactly_every_tenth_step(setup):
+    _, _, sequences, result = setup
+    for method in result.methods:
+        for steps, errors in zip(result.reinit[method].steps, result.reinit[method].errors):
+            assert steps.tolist() == [10, 20]
+            assert len(errors) == 2
+        assert [s.tolist() for s in result.continuous[method].steps] == \
+            [list(range(1, STEPS + 1))] * len(sequences)
+    assert result.meta['reinit_scored_steps'] == [10, 20]
+
+
+def test_reinit_reinitialises_at_segment_starts(setup, monkeypatch):
+    import mesh_mcl_ros.filter as filt
+
+    cfg, building, sequences, _ = setup
+    calls = []
+    original = filt.ParticleFilter.initialize
+
+    def counting(self):
+        calls.append(1)
+        original(self)
+
+    monkeypatch.setattr(filt.ParticleFilter, 'initialize', counting)
+    from mesh_mcl_ros.evaluation.mcl_runs import run_mode
+    from mesh_mcl_ros.evaluation.methods import make_methods, predict_all
+
+    method = make_methods({'decoder_conf': OracleSource(sequences)})[0]
+    preds = predict_all(method, sequences, progress=False)
+    run_mode(method, preds, sequences[:1], cfg, building.sampler.sample, 0, 10,
+             progress=False)
+    assert len(calls) == 3          # steps 1, 11 and 21 of one 25-step sequence
+    calls.clear()
+    run_mode(method, preds, sequences[:1], cfg, building.sampler.sample, 0, None,
+             progress=False)
+    assert len(calls) == 1
+
+
+def test_json_has_exactly_the_design_keys(setup):
+    _, _, _, result = setup
+    out = json.loads(json.dumps(result.to_json()))       # plain JSON types only
+    assert set(out) == {'place_recognition', 'mcl', 'recovery', 'meta'}
+    assert set(out['mcl']) == {'continuous', 'reinit'}
+    for table in (out['place_recognition'], out['mcl']['continuous'], out['mcl']['reinit']):
+        assert set(table) == {'decoder_conf', 'random'}
+        for row in table.values():
+            assert list(row) == METRIC_KEYS
+    assert 'diffusion' not in out['place_recognition']
+    assert out['meta']['missing'] == {'diffusion': 'no file'}
+    for runs in out['recovery'].values():
+        assert set(runs) == {'with_injection', 'without_injection'}
+
+
+def test_recovery_needs_injection(setup):
+    _, _, _, result = setup
+    rec = result.to_json()['recovery']['decoder_conf']
+    assert rec['with_injection']['recovered_fraction'] == pytest.approx(1.0)
+    # injected at the end of step 1, weighed and resampled onto the truth at step 2
+    assert rec['with_injection']['mean_steps'] == pytest.approx(2.0)
+    assert rec['without_injection']['recovered_fraction'] == pytest.approx(0.0)
+    assert rec['without_injection']['mean_steps'] is None
+
+
+def test_wrong_position_is_another_storey_or_far():
+    floor = np.array([[x, y, z] for z in (0.0, 3.2) for x in range(10) for y in range(5)],
+                     float)
+    truth = np.array([2.0, 2.0, 0.7])
+    assert wrong_position(truth, floor, 2.0, 0.7) == pytest.approx([2.0, 2.0, 3.9])
+    single = floor[floor[:, 2] == 0.0]
+    assert wrong_position(np.array([2.0, 1.0, 0.7]), single, 2.0, 0.7) == \
+        pytest.approx([9.0, 4.0, 0.7])
+
+
+def test_outputs_tables_and_pngs(setup, tmp_path):
+    cfg, building, _, result = setup
+    pngs = write_plots(tmp_path, result, building, cfg)
+    out = result.to_json()
+    write_outputs(tmp_path, out, cfg, 'mesh-mcl evaluate --world tiny', 'tiny', pngs)
+    assert json.loads((tmp_path / 'results.json').read_text()) == json.loads(json.dumps(out))
+    assert Config.load(tmp_path / 'config.yaml') == cfg
+    assert 'mesh-mcl evaluate --world tiny' in (tmp_path / 'README.md').read_text()
+    tables = (tmp_path / 'tables.md').read_text()
+    rows = {label: [line for line in tables.splitlines() if f'| {label} |' in line]
+            for label in ('Random', 'Transformer Decoder w/ Confidence Pred.')}
+    assert all(len(r) == 3 for r in rows.values())      # Table I, Table II, recovery
+    assert 'Diffusion' not in tables.split('## Not evaluated')[0]
+    assert '- diffusion: no file' in tables
+    assert any(name.startswith('beta_error_decoder_conf') for name in pngs)
+    assert any(name.startswith('particles_storey') for name in pngs)
+    assert 'recall_curves.png' in pngs
+    for name in pngs:
+        img = np.asarray(Image.open(tmp_path / name).convert('RGB')).astype(np.int64)
+        assert img.shape[0] > 200 and img.shape[1] > 200
+        colours = np.unique((img[..., 0] << 16) | (img[..., 1] << 8) | img[..., 2])
+        assert len(colours) > 20                                   # not a blank canvas
+
+
+def test_too_short_sequences_refused(setup):
+    cfg, building, sequences, _ = setup
+    short = [s for s in sequences]
+    cfg2 = Config.from_dict(cfg.to_dict())
+    cfg2.set('eval.reinit_every', STEPS + 1)
+    with pytest.raises(ConfigError, match='reinit_every'):
+        evaluate(building, short, {'decoder_conf': OracleSource(sequences)}, cfg2,
+                 progress=False)
