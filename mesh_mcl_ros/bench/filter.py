@@ -8,6 +8,8 @@
   spread-out, multi-modal and converged phases); the MoGs are
   made beforehand (the model is not timed). The filter is re-initialised every 10 steps
   (*Reinit*); ``_first`` / ``_tracking``: the steps right after an initialisation / the rest.
+* ``*_cpu_ms_p50``: the same steps in process CPU time (what the step costs when the shared
+  cores are busy with other work: wall time then includes waiting for a core).
 * ``filter_step_ms_p50_n100k``: the same with N = 100,000 (``filter.dbscan_min_samples`` kept
   at its configured 100).
 * ``filter_part_*_ms_p50``: the parts of the N = 1000 step; ``dbscan_sklearn_ms_p50`` vs
@@ -92,10 +94,11 @@ def _mogs(building, traj: np.ndarray, rng: np.random.Generator) -> list:
     return out
 
 
-def _run_filter(cfg: Config, building, steps: int, seed: int) -> tuple[list, list, object]:
+def _run_filter(cfg: Config, building, steps: int, seed: int
+                ) -> tuple[list, list, list, object]:
     """Time every step of one run, re-initialised every REINIT_EVERY steps (the paper's
-    *Reinit* mode): (ms per step, whether it was the first step after an initialisation, the
-    filter)."""
+    *Reinit* mode): (wall ms per step, CPU ms per step, whether it was the first step after an
+    initialisation, the filter)."""
     from mesh_mcl_ros.filter import ParticleFilter
 
     rng = np.random.default_rng(seed)
@@ -103,20 +106,21 @@ def _run_filter(cfg: Config, building, steps: int, seed: int) -> tuple[list, lis
     mogs = _mogs(building, traj, rng)
     pf = ParticleFilter(cfg.filter, cfg.motion, building.sampler.sample, rng)
     pf.step(geometry.IDENTITY, 0.0, mogs[0])       # warm-up: imports, caches
-    times, first = [], []
+    times, cpu, first = [], [], []
     for t in range(steps):
         fresh = t % REINIT_EVERY == 0
         if fresh:
             pf.initialize()
         delta = geometry.IDENTITY if fresh else geometry.relative(traj[t - 1], traj[t])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         est = pf.step(delta, 0.0 if fresh else 1.0, mogs[t])
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
         first.append(fresh)
     err = float(np.linalg.norm(est.position - traj[-1, :3]))
     log.info('filter N=%d: final error %.2f m, converged %s', cfg.filter.num_particles, err,
              est.converged)
-    return times, first, pf
+    return times, cpu, first, pf
 
 
 def _median(values: list[float]) -> float | None:
@@ -181,22 +185,25 @@ def run(quick: bool) -> dict:
     cfg = Config()
     building = _building(cfg)
     steps = 20 if quick else 60
-    times, first, pf = [], [], None
+    times, cpu, first, pf = [], [], [], None
     for seed in range(1 if quick else 3):
-        t, f, pf = _run_filter(cfg, building, steps, seed)
+        t, c, f, pf = _run_filter(cfg, building, steps, seed)
         times += t
+        cpu += c
         first += f
     out = {
         'filter_step_ms_p50': _median(times),
         'filter_step_ms_p90': float(np.percentile(times, 90)),
         'filter_step_ms_p50_first': _median([t for t, f in zip(times, first) if f]),
         'filter_step_ms_p50_tracking': _median([t for t, f in zip(times, first) if not f]),
+        'filter_step_cpu_ms_p50': _median(cpu),
     }
     mog = _mogs(building, pf.particles[:1], np.random.default_rng(9))[0]
     out.update(_parts(cfg, pf, mog, 10 if quick else 30))
     big = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter,
                                                               num_particles=100_000))
-    t_big, _, _ = _run_filter(big, building, 4 if quick else 12, 0)
+    t_big, c_big, _, _ = _run_filter(big, building, 4 if quick else 12, 0)
     out['filter_step_ms_p50_n100k'] = _median(t_big)
+    out['filter_step_cpu_ms_p50_n100k'] = _median(c_big)
     out.update(_scancontext_query(cfg, building, quick))
     return out
