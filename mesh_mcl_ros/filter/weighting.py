@@ -6,7 +6,10 @@ baselines) or ``kappa_s2r * beta`` (confidence decoder).
 Units: ``p_mog`` is a density in m^-3 while ``1/N`` is a pure number; the formula mixes them as
 the paper does, so the uniform term acts like a density floor of ``(1 - kappa) / N`` m^-3
 (``5e-4`` m^-3 for N = 1000, kappa = 0.5: a particle ~3.9 sigma from every mode of a
-sigma = 0.5 m MoG weighs about the same as the floor). The sum is taken in log space
+sigma = 0.5 m MoG weighs about the same as the floor). A unit-consistent floor would be the
+uniform density 1/V of the confidence loss; for the paper's buildings (V = 1184-2470 m^3 but
+9719 m^3 for Aesch) and N = 1000 the two are within a factor of 2.5 (10 for Aesch), so
+the paper's choice behaves like "uniform over the building". The sum is taken in log space
 (``logaddexp``) and normalised by subtracting the maximum, so that a particle far from every
 mode never underflows to a zero weight and the weights can never all vanish.
 """
