@@ -8,7 +8,7 @@ import pytest
 from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config, FilterConfig, MotionConfig
 from mesh_mcl_ros.errors import InputError
-from mesh_mcl_ros.filter import estimate_pose, ParticleFilter
+from mesh_mcl_ros.filter import estimate_pose, ParticleFilter, place_estimate
 from mesh_mcl_ros.filter.injection import inject_means
 from mesh_mcl_ros.filter.motion import apply_motion, motion_sigmas
 from mesh_mcl_ros.filter.resampling import systematic_resample
@@ -225,3 +225,21 @@ def test_initialize_checks_the_sampler(rng):
     cfg = Config()
     with pytest.raises(InputError, match='init_sampler'):
         ParticleFilter(cfg.filter, cfg.motion, lambda n, r: np.zeros((n, 3)), rng)
+
+
+def test_place_estimate_uses_the_map_mean_unless_the_source_retrieves():
+    mog = MoG([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [5.4, 0.0, 0.0]], [[0.5, 0.5]] * 3,
+              [0.4, 0.3, 0.3])
+
+    class Model:
+        def predict(self, points):
+            return mog
+
+    class Retrieval(Model):
+        def best_position(self, points):
+            return np.array([1.0, 2.0, 3.0])
+
+    pts = np.zeros((4, 3), np.float32)
+    # the two close modes reinforce each other: the MAP mean is one of them, not the heaviest
+    assert place_estimate(Model(), pts)[0] in (5.0, 5.4)
+    np.testing.assert_array_equal(place_estimate(Retrieval(), pts, mog), [1.0, 2.0, 3.0])
