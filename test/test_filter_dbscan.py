@@ -49,3 +49,9 @@ def test_dbscan_scale_and_edge_cases(rng):
     assert np.all(dbscan(np.zeros((5, 3)), 1.0, 5) == 0)
     with pytest.raises(ValueError):
         dbscan(np.zeros((5, 4)), 1.0, 5)
+    # far outliers: a sparse grid (1e4 m) and one too large for integer keys (1e9 m)
+    blob = rng.normal(0.0, 0.3, (300, 3))
+    for far in ([1e4, -3e4, 50.0], [1e9, 1e9, 1e9]):
+        x = np.concatenate([blob, [far]])
+        assert np.array_equal(dbscan(x, 1.0, 100),
+                              DBSCAN(eps=1.0, min_samples=100).fit(x).labels_)

@@ -3,7 +3,8 @@
 The particle estimate (paper Sec. III-E) clusters N = 1000 positions with eps = 1 m and
 min_samples = 100. Once the filter has converged almost every particle is within 1 m of every
 other, so any method that lists neighbourhoods (sklearn, KD-tree ball queries) touches ~N^2
-pairs (sklearn: ~11 ms here). This module gets the same labels without listing them.
+pairs (sklearn: ~10 ms on this project's machines). This module gets the same labels without
+listing them (~0.5 ms for a converged cloud).
 
 Points are binned into cubic cells of side ``b = eps / (2 sqrt(3))``: any two points in the
 same or in adjacent cells (3 x 3 x 3 block) are within eps of each other, and neighbours can
@@ -11,8 +12,8 @@ only lie in cells at most 4 cells away (:data:`_REACH_OFFSETS`).
 
 * Core points (>= min_samples neighbours, itself included): a cell whose 3 x 3 x 3 block holds
   >= min_samples points has only core points; one whose reachable cells hold fewer has none
-  (bounded first by super-cells, then exactly); only the points left are counted with a
-  KD-tree (lengths only).
+  (bounded first by super-cells, then exactly); only the points left are counted exactly
+  (brute force, or a KD-tree returning lengths only).
 * Clusters: core cells that are adjacent are connected (vectorised label propagation);
   components that come within reach of each other are joined when a KD-tree finds a pair of
   their core points within eps.
@@ -20,7 +21,8 @@ only lie in cells at most 4 cells away (:data:`_REACH_OFFSETS`).
   their lowest-index core point, and a non-core point within eps of core points joins the
   lowest-numbered such cluster (the first whose expansion reaches it in sklearn).
 
-Neighbourhoods use ``distance <= eps``, as in sklearn.
+Neighbourhoods use ``distance <= eps``, as in sklearn. Points spread so far that the grid's
+integer cell keys would overflow (over ~10^5 km at eps = 1 m) are handed to sklearn itself.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ NOISE = -1
 _CELL_SHRINK = 1.0 - 1e-9
 #: Neighbours lie at most this many cells away (per axis) ...
 _REACH = 4
+#: Most cells a grid may span (its integer keys must not overflow int64).
+_MAX_KEYS = 2.0 ** 62
 #: Largest padded grid (cells) for which cell look-ups use a dense table (else binary search).
 _DENSE_MAX_CELLS = 4_000_000
 #: ... and at most this many cells per point (a sparse cloud searches its sorted keys).
@@ -80,7 +84,12 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
         return labels
     if x.shape[1] < 3:
         x = np.pad(x, ((0, 0), (0, 3 - x.shape[1])))
-    grid = _Grid(x, eps / (2.0 * np.sqrt(3.0)) * _CELL_SHRINK)
+    side = eps / (2.0 * np.sqrt(3.0)) * _CELL_SHRINK
+    if np.prod(np.ptp(x, axis=0) / side + 2 * _REACH + 2) > _MAX_KEYS:
+        from sklearn.cluster import DBSCAN
+
+        return DBSCAN(eps=eps, min_samples=min_samples).fit(x).labels_.astype(np.int64)
+    grid = _Grid(x, side)
     core = _core_mask(grid, x, eps, min_samples)
     if not core.any():
         return labels
