@@ -120,11 +120,14 @@ class ParticleFilter:
 
     def update(self, mog: MoG) -> None:
         """Multiply the weights by ``w(r)`` (paper Eq. 4) and normalise, in log space."""
+        n = len(self.particles)
+        if len(self.weights) != n:      # particles replaced from outside without weights
+            self.weights = np.full(n, 1.0 / n)
         log_p = mog.log_likelihood(self.particles[:, :3])
         kappa = kappa_for(mog, self.cfg)
         with np.errstate(divide='ignore'):
             log_prior = np.log(self.weights)
-        log_w = log_prior + log_observation_weights(log_p, kappa, self.num_particles)
+        log_w = log_prior + log_observation_weights(log_p, kappa, n)
         self.weights = normalize_log_weights(log_w)
         self.n_eff = effective_sample_size(self.weights)
 
