@@ -472,7 +472,7 @@ def odometry_with_drift(traj: Trajectory, rng: np.random.Generator,
     root = np.sqrt(dist)[:, None]
     d_p = d_p + rng.normal(size=d_p.shape) * trans_drift * root
     yaw_err = rng.normal(size=len(dist)) * yaw_drift * root[:, 0]
-    d_r = np.einsum('kij,kjl->kil', d_r, Rotation.from_euler('z', yaw_err).as_matrix())
+    d_r = np.einsum('kij,kjl->kil', d_r, Rotation.from_euler('z', yaw_err[:, None]).as_matrix())
     out_r = np.empty_like(r_mat)
     out_p = np.empty_like(p)
     out_r[0], out_p[0] = np.eye(3), 0.0

@@ -242,9 +242,11 @@ class _FloorRaster:
         self.floor = np.zeros((n, *self.shape), bool)
         self.free = np.zeros((n, *self.shape), bool)
         self.clear = np.zeros((n, *self.shape))
+        self.z = np.zeros((n, *self.shape))
         s, ix, iy = storey[on_storey], idx[on_storey, 0], idx[on_storey, 1]
         self.floor[s, ix, iy] = True
         self.clear[s, ix, iy] = clearance[on_storey]
+        self.z[s, ix, iy] = points[on_storey, 2]
         self.free[storey[free], idx[free, 0], idx[free, 1]] = True
         pitch = float(layout.get('storey_pitch_m', 0.0))
         for k in layout.get('keepouts', []):
@@ -270,6 +272,11 @@ class _FloorRaster:
         if (idx < 0).any() or (idx >= self.shape).any():
             return None
         return idx[:, 0], idx[:, 1]
+
+    def height_at(self, s: int, xy: np.ndarray) -> float:
+        """Floor height (m) of storey ``s`` at the cell holding ``xy (2,)``."""
+        ix, iy = self._index(np.asarray(xy)[None])[0]
+        return float(self.z[s, ix, iy])
 
     def storey_of(self, z: float) -> int | None:
         d = np.abs(self.storeys - z)
@@ -361,7 +368,7 @@ def _place(floor: _FloorRaster, rng: np.random.Generator, item: _Item,
         if floor.try_occupy(s, center, yaw, item.half, item.height):
             c, sn = np.cos(yaw), np.sin(yaw)
             rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
-            v = item.vertices @ rot.T + np.array([*center, floor.storeys[s] - SINK_M])
+            v = item.vertices @ rot.T + np.array([*center, floor.height_at(s, center) - SINK_M])
             return v, item.faces
     return None
 

@@ -229,9 +229,10 @@ class Plan:
         entry = o - du * STAIR_APPROACH_M
         app = np.array([entry, entry + dv * (2 * w + eye), o, o + dv * (2 * w + eye)])
         approach = (*app.min(0), *app.max(0))
-        if guard_top:
-            g = np.array([o, o - du * BALUSTRADE_THICKNESS_M, o + dv * (w + eye),
-                          o - du * BALUSTRADE_THICKNESS_M + dv * (w + eye)])
+        if guard_top:      # along flight 1 and a narrow eye (a wide eye holds a shaft)
+            gw = w + (eye if eye <= STAIR_EYE_M else 0.0)
+            g = np.array([o, o - du * BALUSTRADE_THICKNESS_M, o + dv * gw,
+                          o - du * BALUSTRADE_THICKNESS_M + dv * gw])
             self.balustrade((*g.min(0), *g.max(0)), level + 1)
         self.stairs.append({'footprint': list(foot), 'level': level,
                             'approach': [float(a) for a in approach]})
