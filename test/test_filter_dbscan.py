@@ -41,6 +41,17 @@ def test_dbscan_equals_sklearn(rng, min_samples):
         assert np.array_equal(got, expected), f'{name}: {(got != expected).sum()} labels differ'
 
 
+@pytest.mark.parametrize('eps, min_samples', [(0.5, 1), (0.5, 2), (1.0, 3), (0.3, 1)])
+def test_dbscan_ties_on_a_lattice(eps, min_samples):
+    """Coordinates on a 0.1 m lattice put many pairs exactly eps apart: the tie must be
+    decided on squared distances, as sklearn does (a square root rounds some onto eps)."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        x = np.round(rng.uniform(-3, 3, (int(rng.integers(20, 300)), 3)), 1)
+        assert np.array_equal(dbscan(x, eps, min_samples),
+                              DBSCAN(eps=eps, min_samples=min_samples).fit(x).labels_)
+
+
 def test_dbscan_scale_and_edge_cases(rng):
     x = rng.normal(0.0, 1.5, (800, 3))
     assert np.array_equal(dbscan(x, 0.4, 8), DBSCAN(eps=0.4, min_samples=8).fit(x).labels_)

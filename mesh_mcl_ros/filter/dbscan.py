@@ -251,16 +251,14 @@ def _join_components_within_reach(grid: _Grid, x: np.ndarray, core: np.ndarray,
             c = parent[c]
         return int(c)
 
-    trees: dict[int, cKDTree] = {}
+    trees: dict[int, tuple[np.ndarray, cKDTree]] = {}
     for a, b in pairs.tolist():
         ra, rb = find(a), find(b)
         if ra == rb:
             continue
         if b not in trees:
-            trees[b] = cKDTree(x[core_comp == b])
-        dist, _ = trees[b].query(x[core_comp == a], k=1,
-                                 distance_upper_bound=eps * (1.0 + 1e-12))
-        if np.any(dist <= eps):
+            trees[b] = (x[core_comp == b], cKDTree(x[core_comp == b]))
+        if np.any(_within(x[core_comp == a], *trees[b], eps)):
             parent[max(ra, rb)] = min(ra, rb)
     roots = np.arange(len(parent))
     roots[used] = [find(int(c)) for c in used]
@@ -278,8 +276,18 @@ def _label_border_points(x: np.ndarray, core: np.ndarray, labels: np.ndarray,
         if len(todo) * len(members) <= _BRUTE_FORCE_PAIRS:
             hit = np.any(cdist(x[todo], members, 'sqeuclidean') <= eps * eps, axis=1)
         else:
-            dist, _ = cKDTree(members).query(x[todo], k=1,
-                                             distance_upper_bound=eps * (1.0 + 1e-12))
-            hit = dist <= eps
+            hit = _within(x[todo], members, cKDTree(members), eps)
         labels[todo[hit]] = c
         todo = todo[~hit]
+
+
+def _within(points: np.ndarray, others: np.ndarray, tree: cKDTree, eps: float) -> np.ndarray:
+    """``(len(points),)`` bool: some point of ``others`` (indexed by ``tree``) lies within eps.
+
+    The nearest neighbour comes from the KD-tree; the test itself compares the squared distance
+    with eps^2, as sklearn does (a square root can round a pair just beyond eps onto eps)."""
+    _, idx = tree.query(points, k=1, distance_upper_bound=eps * (1.0 + 1e-9))
+    found = idx < len(others)
+    d2 = np.full(len(points), np.inf)
+    d2[found] = ((points[found] - others[idx[found]]) ** 2).sum(axis=1)
+    return d2 <= eps * eps
