@@ -190,3 +190,74 @@ def test_factory_rejects_bad_requests():
         make_source('random', cfg)
     with pytest.raises(ConfigError, match='model_path'):
         make_source('decoder', cfg)
+
+
+#: A tiny network (seconds to build and script), as in test_evaluate_cli.
+TINY_MODEL = [
+    'model.num_points=256', 'model.sa_npoints=[64, 32, 8]', 'model.sa_nsamples=[8, 8, 8]',
+    'model.sa_mlps=[[16, 16], [16, 32], [32, 32]]', 'model.global_mlp=[32]',
+    'model.d_model=32', 'model.num_heads=2', 'model.num_layers=1',
+    'model.dim_feedforward=32', 'model.inference_precision=fp32',
+]
+
+
+def _export_tiny(path, mesh_map, confidence: bool):
+    torch = pytest.importorskip('torch')
+    from mesh_mcl_ros.model import build_metadata, build_model, export_model
+
+    cfg = Config().override(TINY_MODEL + [f'model.confidence={str(confidence).lower()}'])
+    torch.manual_seed(0)
+    net = build_model(cfg.model)
+    center = mesh_map.bounds.mean(axis=0)
+    scale = float(np.ptp(mesh_map.bounds, axis=0).max() / 2)
+    net.set_normalization(torch.as_tensor(center), scale)
+    meta = build_metadata(cfg, mesh_map.fingerprint, 300.0, list(center), scale)
+    return export_model(net.eval(), path, meta)
+
+
+def test_factory_loads_an_exported_model(small_building, tmp_path):
+    from mesh_mcl_ros.errors import ModelFileError
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+    from mesh_mcl_ros.mesh import MeshMap
+
+    building, cfg = small_building
+    conf = _export_tiny(tmp_path / 'conf.pt', building.mesh_map, True)
+    model = make_source('decoder_conf', cfg, building, model_path=conf)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    scan = sim.scan(building.sampler.sample(1, np.random.default_rng(1))[0],
+                    np.random.default_rng(2), cfg.preprocess)
+    mog = model.predict(scan)
+    assert mog.means.shape == (5, 3) and 0.0 <= mog.beta <= 1.0
+    assert isinstance(model, ObservationSource)
+
+    class Elsewhere:
+        mesh_map = MeshMap.from_trimesh(_box((0, 0, 0), (1, 1, 1)))
+
+    with pytest.raises(ModelFileError, match='trained for mesh'):
+        make_source('decoder_conf', cfg, Elsewhere(), model_path=conf)
+
+
+def test_factory_checks_the_model_kind(monkeypatch):
+    pytest.importorskip('torch')
+    from mesh_mcl_ros.errors import ModelFileError
+    from mesh_mcl_ros.model import observation
+
+    class Stub:
+        def __init__(self, head, confidence):
+            self.metadata = {'head': head, 'confidence': confidence}
+
+    loaded = {}
+    monkeypatch.setattr(observation.ObservationModel, 'load',
+                        classmethod(lambda cls, path, mesh_fingerprint=None: loaded[path]))
+    loaded.update(plain=Stub('decoder', False), conf=Stub('decoder', True),
+                  diff=Stub('diffusion', False))
+    cfg = Config()
+    assert make_source('decoder', cfg, model_path='plain') is loaded['plain']
+    assert make_source('decoder', cfg, model_path='conf') is loaded['conf']
+    assert make_source('diffusion', cfg, model_path='diff') is loaded['diff']
+    with pytest.raises(ModelFileError, match='confidence'):
+        make_source('decoder_conf', cfg, model_path='plain')
+    with pytest.raises(ModelFileError, match='"diffusion" model'):
+        make_source('diffusion', cfg, model_path='conf')
+    with pytest.raises(ModelFileError, match='"decoder" model'):
+        make_source('decoder', cfg, model_path='diff')

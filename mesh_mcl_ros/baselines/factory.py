@@ -74,18 +74,12 @@ def _load_model(name: str, model_path: str | Path | None, building) -> Observati
 
     fingerprint = building.mesh_map.fingerprint if building is not None else None
     model = ObservationModel.load(model_path, mesh_fingerprint=fingerprint)
-    head = _model_head(model)
+    meta = getattr(model, 'metadata', None) or {}
+    head = meta.get('head')
     if head is not None and head != MODEL_HEADS[name]:
         raise ModelFileError(f'{model_path} holds a "{head}" model, but source "{name}" needs '
                              f'a "{MODEL_HEADS[name]}" model; pass the matching file')
+    if name in CONFIDENCE_SOURCES and meta.get('confidence') is False:
+        raise ModelFileError(f'{model_path} has no confidence head, so "{name}" would equal '
+                             '"decoder"; pass a model trained with model.confidence=true')
     return model
-
-
-def _model_head(model) -> str | None:
-    """The ``model.head`` recorded in an exported model's metadata, if any."""
-    meta = getattr(model, 'metadata', None) or {}
-    config = meta.get('config') if isinstance(meta, dict) else None
-    if isinstance(config, dict) and isinstance(config.get('model'), dict):
-        head = config['model'].get('head')
-        return str(head) if head is not None else None
-    return None
