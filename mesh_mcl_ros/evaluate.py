@@ -27,10 +27,10 @@ import numpy as np
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.evaluation.mcl_runs import ModeRun, run_mode
-from mesh_mcl_ros.evaluation.methods import METHOD_ORDER, Method, make_methods, predict_all
+from mesh_mcl_ros.evaluation.methods import Method, make_methods, predict_all
 from mesh_mcl_ros.evaluation.place_recognition import place_errors, query_positions
 from mesh_mcl_ros.evaluation.recovery import RecoveryRun, plan_trials, run_recovery
-from mesh_mcl_ros.evaluation.sequences import QuerySequence, storey_of
+from mesh_mcl_ros.evaluation.sequences import QuerySequence, storey_of, storeys
 from mesh_mcl_ros.metrics import summarize_errors
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,9 @@ class EvaluationResult:
 
     place_errors / betas: ``{method: (Q,)}`` per query (sequences concatenated, in order of
     ``queries`` (Q, 3) truth positions); continuous / reinit: ``{method: ModeRun}``;
-    recovery: ``{method: {'with_injection' | 'without_injection': RecoveryRun}}``.
+    recovery: ``{method: {'with_injection' | 'without_injection': RecoveryRun}}``;
+    snapshot_plan: ``{storey: (sequence, steps)}`` of the particle snapshots kept in
+    ``continuous[snapshot_method]``.
     """
 
     methods: list[str]
@@ -66,7 +68,8 @@ class EvaluationResult:
     recovery: dict[str, dict[str, RecoveryRun]]
     queries: np.ndarray
     sequences: list[QuerySequence]
-    snapshot_method: str | None
+    snapshot_method: str
+    snapshot_plan: dict[int, tuple[int, list[int]]]
     meta: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -87,20 +90,20 @@ class EvaluationResult:
 
 
 def snapshot_plan(sequences: list[QuerySequence], floor_heights: np.ndarray, cfg: Config
-                  ) -> dict[int, list[int]]:
-    """``{sequence: [1-based steps]}``: per storey the sequence with most steps on it, at
-    ``eval.plot_snapshots`` evenly spaced steps."""
-    plan: dict[int, list[int]] = {}
-    counts = np.array([np.bincount(storey_of(seq.truth[:, :3], floor_heights,
-                                             cfg.poses.height_mean_m),
-                                   minlength=len(floor_heights)) for seq in sequences])
+                  ) -> dict[int, tuple[int, list[int]]]:
+    """``{storey: (sequence, [1-based steps])}``: per storey the sequence with most steps on
+    it, and ``eval.plot_snapshots`` evenly spaced steps of it on that storey."""
+    plan: dict[int, tuple[int, list[int]]] = {}
+    ids = [storey_of(seq.truth[:, :3], floor_heights, cfg.poses.height_mean_m)
+           for seq in sequences]
+    counts = np.array([np.bincount(i, minlength=len(floor_heights)) for i in ids])
     for j in range(len(floor_heights)):
         if counts[:, j].max() == 0:
             continue
         s = int(np.argmax(counts[:, j]))
-        n = len(sequences[s])
-        steps = np.unique(np.round(np.linspace(1, n, cfg.eval.plot_snapshots)).astype(int))
-        plan[s] = [int(k) for k in steps]
+        on = np.flatnonzero(ids[s] == j) + 1
+        pick = np.unique(np.round(np.linspace(0, len(on) - 1, cfg.eval.plot_snapshots)))
+        plan[j] = (s, [int(on[int(k)]) for k in pick])
     return plan
 
 
@@ -125,9 +128,12 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
                           'for the Reinit mode; raise eval.steps_per_trajectory')
     methods = make_methods(sources)
     sampler = map_building.sampler.sample
-    heights = np.asarray(map_building.floor_heights(), float).reshape(-1)
+    heights = storeys(map_building)
     snap_method = next((m for m in SNAPSHOT_PREFERENCE if m in sources), methods[0].name)
     snap_plan = snapshot_plan(sequences, heights, cfg)
+    snap_steps: dict[int, list[int]] = {}
+    for s, steps in snap_plan.values():
+        snap_steps.setdefault(s, []).extend(steps)
     trials = plan_trials(sequences, map_building.floor_points, cfg, seed)
     if cfg.filter.inject_k == 0:
         log.warning('filter.inject_k = 0: the recovery runs "with injection" inject nothing')
@@ -139,7 +145,7 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         pr[name] = place_errors(preds, sequences)
         betas[name] = preds.betas()
         cont[name] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
-                              snap_plan if name == snap_method else None, progress)
+                              snap_steps if name == snap_method else None, progress)
         reinit[name] = run_mode(method, preds, sequences, cfg, sampler, seed, ev.reinit_every,
                                 progress=progress)
         recovery[name] = {
@@ -165,12 +171,12 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         'recovery': {'trials': len(trials), 'budget_steps': ev.recovery_budget_steps,
                      'radius_m': ev.recovery_radius_m, 'inject_k': cfg.filter.inject_k},
         'snapshot_method': snap_method,
-        'paper_order': [m for m in METHOD_ORDER if m in names],
         'elapsed_s': round(time.perf_counter() - t0, 2),
     }
     info.update(meta or {})
     return EvaluationResult(names, list(ev.recall_radii_m), pr, betas, cont, reinit, recovery,
-                            query_positions(sequences), sequences, snap_method, info)
+                            query_positions(sequences), sequences, snap_method, snap_plan,
+                            info)
 
 
 def quick_config(cfg: Config) -> Config:

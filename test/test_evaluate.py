@@ -21,6 +21,7 @@ from mesh_mcl_ros.evaluate import evaluate
 from mesh_mcl_ros.evaluation import make_query_sequences
 from mesh_mcl_ros.evaluation.recovery import wrong_position
 from mesh_mcl_ros.evaluation.report import write_outputs, write_plots
+from mesh_mcl_ros.evaluation.sequences import storey_of
 from mesh_mcl_ros.mesh import Building
 from mesh_mcl_ros.model import MoG
 
@@ -212,7 +213,8 @@ def test_outputs_tables_and_pngs(setup, tmp_path):
     assert 'Diffusion' not in tables.split('## Not evaluated')[0]
     assert '- diffusion: no file' in tables
     assert any(name.startswith('beta_error_decoder_conf') for name in pngs)
-    assert any(name.startswith('particles_storey') for name in pngs)
+    visited = set(storey_of(result.queries, [0.0, STOREY], cfg.poses.height_mean_m).tolist())
+    assert {f'particles_storey{j}.png' for j in visited} <= set(pngs)
     assert 'recall_curves.png' in pngs
     for name in pngs:
         img = np.asarray(Image.open(tmp_path / name).convert('RGB')).astype(np.int64)

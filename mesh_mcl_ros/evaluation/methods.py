@@ -32,6 +32,8 @@ METHOD_LABELS = {
 #: Methods whose filter uses kappa = kappa_s2r * beta (paper Sec. III-E); all others use
 #: kappa = kappa_s2r.
 CONFIDENCE_METHODS = frozenset({'decoder_conf'})
+#: Scans per ``predict_batch`` call of batch-capable sources.
+PREDICT_BATCH = 16
 
 
 @dataclass
@@ -73,18 +75,31 @@ class Predictions:
 
 def predict_all(method: Method, sequences: list[QuerySequence],
                 progress: bool = True) -> Predictions:
-    """Run ``method.source.predict`` once per query scan (the cache every experiment reads)."""
+    """Run the source once per query scan (the cache every experiment reads).
+
+    A source with ``predict_batch(clouds) -> list[MoG]`` (``model.ObservationModel``) gets
+    :data:`PREDICT_BATCH` scans per call; others get ``predict(points)`` per scan.
+    """
+    batched = getattr(method.source, 'predict_batch', None)
     mogs, places = [], []
     total = sum(len(s) for s in sequences)
     with tqdm(total=total, desc=f'predict {method.name}', unit='scan',
               disable=not progress) as bar:
         for seq in sequences:
-            seq_mogs, seq_places = [], np.empty((len(seq), 3))
-            for t, points in enumerate(seq.scans):
-                mog = method.source.predict(points)
-                seq_mogs.append(mog)
-                seq_places[t] = method.place_estimate(points, mog)
-                bar.update()
+            seq_mogs: list[Any] = []
+            seq_places = np.empty((len(seq), 3))
+            for start in range(0, len(seq), PREDICT_BATCH):
+                chunk = seq.scans[start:start + PREDICT_BATCH]
+                if callable(batched):
+                    seq_mogs.extend(batched(chunk))
+                    for i, points in enumerate(chunk):
+                        seq_places[start + i] = method.place_estimate(points,
+                                                                      seq_mogs[start + i])
+                else:
+                    for i, points in enumerate(chunk):  # retrieval sources cache one query
+                        seq_mogs.append(method.source.predict(points))
+                        seq_places[start + i] = method.place_estimate(points, seq_mogs[-1])
+                bar.update(len(chunk))
             mogs.append(seq_mogs)
             places.append(seq_places)
     return Predictions(mogs, places)

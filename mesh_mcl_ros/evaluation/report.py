@@ -8,11 +8,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.evaluation.methods import METHOD_LABELS
-from mesh_mcl_ros.evaluation.sequences import storey_of
+from mesh_mcl_ros.evaluation.sequences import storey_of, storeys
 
 #: Decimals in tables.md (the paper prints two).
 TABLE_DECIMALS = 2
@@ -40,9 +39,10 @@ def _column_names(rows: dict[str, dict[str, float]]) -> list[str]:
 
 
 def _best(values: list[Any], key: str) -> Any:
-    """Best value of a column: lowest error, highest recall (None when nothing is defined)."""
-    vals = [v for v in values if v is not None]
-    if not vals:
+    """Best value of a column: lowest error, highest recall (None when nothing is defined or
+    every row shows the same value, so nothing is bold)."""
+    vals = [round(v, TABLE_DECIMALS) for v in values if v is not None]
+    if len(set(vals)) < 2:
         return None
     return min(vals) if key == ERROR_KEY else max(vals)
 
@@ -160,17 +160,10 @@ def write_outputs(out_dir: str | Path, results: dict[str, Any], cfg: Config, com
     return files
 
 
-def storeys(building) -> np.ndarray:
-    """(S,) storey floor heights of ``building`` (the lowest floor point when none stands
-    out)."""
-    heights = np.asarray(building.floor_heights(), float).reshape(-1)
-    return heights if len(heights) else np.array([float(building.floor_points[:, 2].min())])
-
-
 def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]:
     """The run's PNGs (names relative to ``out_dir``): ``beta_error_<method>.png`` (Fig. 5) for
     the confidence model (else the first MoG model), ``particles_storey<j>.png`` per storey
-    with snapshots, and ``recall_curves.png``."""
+    the queries visit (Continuous-mode snapshots), and ``recall_curves.png``."""
     from mesh_mcl_ros.plots import eval_plots
 
     out = Path(out_dir)
@@ -188,13 +181,12 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
         cfg.eval.plot_error_max_m, spacing)
     names.append(f'beta_error_{fig5}.png')
     snaps = result.continuous[result.snapshot_method].snapshots
-    for s, shots in sorted(snaps.items()):
-        traj = result.sequences[s].truth[:, :3]
-        j = int(np.bincount(storey_of(traj, heights, height)).argmax())
-        name = f'particles_storey{j}_seq{s}.png'
+    for j, (s, steps) in sorted(result.snapshot_plan.items()):
+        shots = [shot for shot in snaps.get(s, []) if shot.step in steps]
+        name = f'particles_storey{j}.png'
         eval_plots.plot_particle_snapshots(out / name, mesh, building.floor_points,
-                                           float(heights[j]), traj, shots,
-                                           _label(result.snapshot_method), spacing)
+                                           float(heights[j]), result.sequences[s].truth[:, :3],
+                                           shots, _label(result.snapshot_method), spacing)
         names.append(name)
     eval_plots.plot_recall_curves(
         out / 'recall_curves.png',

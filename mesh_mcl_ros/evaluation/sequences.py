@@ -155,3 +155,10 @@ def storey_of(positions: np.ndarray, floor_heights: np.ndarray, height_m: float)
     heights = np.asarray(floor_heights, float).reshape(-1)
     ground = np.asarray(positions, float).reshape(-1, 3)[:, 2] - height_m
     return np.argmin(np.abs(ground[:, None] - heights[None, :]), axis=1)
+
+
+def storeys(building) -> np.ndarray:
+    """(S,) storey floor heights of a ``mesh.Building``, metres (its lowest floor point when
+    no storey stands out)."""
+    heights = np.asarray(building.floor_heights(), float).reshape(-1)
+    return heights if len(heights) else np.array([float(building.floor_points[:, 2].min())])
