@@ -43,7 +43,7 @@ _MAX_KEYS = 2.0 ** 62
 #: Largest padded grid (cells) for which cell look-ups use a dense table (else binary search).
 _DENSE_MAX_CELLS = 4_000_000
 #: ... and at most this many cells per point (a sparse cloud searches its sorted keys).
-_DENSE_MAX_RATIO = 64
+_DENSE_MAX_RATIO = 256
 #: With at most this many touching-cell components, component pairs are pre-selected by their
 #: bounding boxes (else by gathering the cells within reach).
 _BBOX_MAX_COMPONENTS = 16
@@ -112,7 +112,7 @@ class _Grid:
         size = int(np.prod(self.dims))
         self.table = None
         if size <= min(_DENSE_MAX_CELLS, _DENSE_MAX_RATIO * len(x)):
-            self.table = np.full(size, -1, np.int64)
+            self.table = np.full(size, -1, np.int32)
             self.table[self.keys] = np.arange(len(self.keys))
 
     def neighbours(self, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
