@@ -134,8 +134,6 @@ class Trainer:
 
     def _build(self) -> None:
         cfg = self.cfg
-        if cfg.train.torch_threads > 0:
-            torch.set_num_threads(cfg.train.torch_threads)
         self.scene = self.source.build()
         torch.manual_seed(cfg.train.seed)
         self.net = build_model(cfg.model)
@@ -203,6 +201,15 @@ class Trainer:
     def run(self) -> TrainResult:
         """Train ``train.epochs`` epochs (from the checkpoint's epoch on ``--resume``), then
         export ``model.pt``."""
+        threads = torch.get_num_threads()
+        if self.cfg.train.torch_threads > 0:
+            torch.set_num_threads(self.cfg.train.torch_threads)
+        try:
+            return self._run()
+        finally:
+            torch.set_num_threads(threads)
+
+    def _run(self) -> TrainResult:
         self._setup_distributed()
         self._build()
         lead = self.rank == 0

@@ -26,6 +26,11 @@ from mesh_mcl_ros.config import ModelConfig
 
 #: Std-dev of the initial hypothesis queries (as nn.Embedding / DETR object queries).
 QUERY_INIT_STD = 1.0
+#: Initial bias of the confidence logit: beta starts near sigmoid(2) = 0.88. An untrained,
+#: broad MoG explains the ground truth worse than the uniform 1/V, so a gate starting at 0.5
+#: learns to close (beta -> 0) before the MoG improves, and a closed gate starves the MoG of
+#: gradient (its share of Eq. 3 is beta p / (beta p + (1 - beta) / V)).
+BETA_INIT_LOGIT = 2.0
 
 
 class Float32Linear(nn.Linear):
@@ -62,6 +67,8 @@ class MoGDecoder(nn.Module):
         self.sigma_head = Float32Linear(d, 2)
         self.logit_head = Float32Linear(d, 1)
         self.beta_head: Optional[Float32Linear] = Float32Linear(d, 1) if self.confidence else None
+        if self.beta_head is not None:
+            nn.init.constant_(self.beta_head.bias, BETA_INIT_LOGIT)
 
     def forward(self, embedding: torch.Tensor
                 ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -57,6 +57,7 @@ class DiffusionHead(nn.Module):
         self.steps = int(cfg.diffusion_steps)
         self.num_samples = int(cfg.diffusion_samples)
         hidden = int(cfg.diffusion_hidden)
+        self.time_dim = TIME_EMBED_DIM
         betas = cosine_betas(self.steps)
         alphas = 1 - betas
         abar = torch.cumprod(alphas, 0)
@@ -76,7 +77,7 @@ class DiffusionHead(nn.Module):
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """Predicted noise for ``x_t (B,3)`` at integer steps ``t (B,)`` given ``cond (B,E)``."""
         h = self.inp(torch.cat([x_t, cond.to(x_t.dtype)], dim=-1))
-        h = F.silu(h + self.time_mlp(timestep_embedding(t, TIME_EMBED_DIM)))
+        h = F.silu(h + self.time_mlp(timestep_embedding(t, self.time_dim)))
         for block in self.blocks:
             h = F.silu(block(h)) + h
         return self.out(h)

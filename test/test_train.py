@@ -1,0 +1,215 @@
+"""Trainer: loss goes down, resume is exact, checkpoints are checked, DDP syncs, CLI works."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.data import make_batch, Scene, SimulatedScans
+from mesh_mcl_ros.errors import ModelFileError
+from mesh_mcl_ros.geometry import quat_from_yaw, rotation
+from mesh_mcl_ros.model.observation import ObservationModel
+from mesh_mcl_ros.train import read_checkpoint, Trainer, export_checkpoint
+from test_model import tiny_model_config
+
+
+class BoxRoomSource:
+    """Stub scene: an L-shaped pair of boxes ray-cast analytically (no mesh / lidar layer).
+
+    A 6 x 4 x 2.5 m room with a 1 x 1 m pillar at (4.5, 1.0); ``num_rays`` fixed directions
+    (a Fibonacci sphere); poses uniform over the free floor at 0.7 m, heading +x (or a random
+    yaw), so that a tiny network learns the position within a hundred steps.
+    """
+
+    size = np.array([6.0, 4.0, 2.5])
+    pillar = np.array([[4.0, 0.5, 0.0], [5.0, 1.5, 2.5]])
+
+    def __init__(self, num_points: int = 256, num_rays: int = 400,
+                 fingerprint: str = 'box' + '0' * 61, random_yaw: bool = False) -> None:
+        self.num_points = num_points
+        self.random_yaw = random_yaw
+        i = np.arange(num_rays) + 0.5
+        z = 1 - 2 * i / num_rays
+        phi = np.pi * (1 + 5 ** 0.5) * i
+        r = np.sqrt(1 - z * z)
+        self.dirs = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+        self.fingerprint = fingerprint
+
+    def build(self) -> Scene:
+        return Scene(self.sample, self.simulate, self.fingerprint,
+                     float(np.prod(self.size)), np.stack([np.zeros(3), self.size]))
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        out = []
+        while len(out) < n:
+            p = np.array([rng.uniform(0.3, 5.7), rng.uniform(0.3, 3.7), 0.7])
+            if not (np.all(p[:2] > self.pillar[0, :2] - 0.2)
+                    and np.all(p[:2] < self.pillar[1, :2] + 0.2)):
+                out.append(p)
+        pos = np.array(out)
+        quat = quat_from_yaw(rng.uniform(-np.pi, np.pi, n) if self.random_yaw else np.zeros(n))
+        return np.concatenate([pos, quat], axis=1)
+
+    def simulate(self, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        scans = []
+        for pose in poses:
+            d = rotation(pose).apply(self.dirs)
+            t = self._room(pose[:3], d)
+            t = np.minimum(t, self._box(pose[:3], d))
+            local = self.dirs * (t + rng.normal(0, 0.01, len(t)))[:, None]
+            keep = rng.choice(len(local), self.num_points, replace=False)
+            scans.append(local[keep])
+        return np.asarray(scans, dtype=np.float32)
+
+    def _room(self, p: np.ndarray, d: np.ndarray) -> np.ndarray:
+        with np.errstate(divide='ignore'):
+            t_hi = (self.size - p) / d
+            t_lo = -p / d
+        t = np.where(d > 0, t_hi, t_lo)
+        return np.min(np.where(np.isfinite(t) & (t > 0), t, np.inf), axis=1)
+
+    def _box(self, p: np.ndarray, d: np.ndarray) -> np.ndarray:
+        with np.errstate(divide='ignore', invalid='ignore'):
+            t1 = (self.pillar[0] - p) / d
+            t2 = (self.pillar[1] - p) / d
+        tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+        tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+        return np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf)
+
+
+def tiny_config(**train) -> Config:
+    cfg = Config()
+    cfg.model = tiny_model_config()
+    cfg.train.batch_size = 8
+    cfg.train.steps_per_epoch = 5
+    cfg.train.epochs = 2
+    cfg.train.val_size = 16
+    cfg.train.num_workers = 0
+    cfg.train.lr = 1e-3
+    cfg.train.precision = 'fp32'
+    cfg.train.torch_threads = 1  # the CI machine's 2 cores are shared: no OpenMP spinning
+    for k, v in train.items():
+        setattr(cfg.train, k, v)
+    return cfg
+
+
+def test_stub_scene_and_dataset_are_seeded():
+    cfg = tiny_config()
+    src = BoxRoomSource()
+    scene = src.build()
+    rng = np.random.default_rng(0)
+    poses = scene.sample_poses(4, rng)
+    scans = scene.simulate(poses, rng)
+    # Every simulated point lies inside the room (in the map frame).
+    world = np.stack([rotation(p).apply(s) + p[:3] for p, s in zip(poses, scans)])
+    assert world.min() > -0.05 and (world.max(axis=(0, 1)) < src.size + 0.05).all()
+    a = next(iter(SimulatedScans(src, cfg, start_epoch=3)))
+    b = next(iter(SimulatedScans(src, cfg, start_epoch=3)))
+    c = next(iter(SimulatedScans(src, cfg, start_epoch=4)))
+    assert (a['epoch'], a['step']) == (3, 0)
+    torch.testing.assert_close(a['points'], b['points'])
+    assert not torch.equal(a['points'], c['points'])
+    batch = make_batch(scene, cfg.model, 3, np.random.default_rng(1))
+    assert batch['points'].shape == (3, 256, 3) and batch['gt'].shape == (3, 3)
+    assert [f.shape for f in batch['fps']] == [(3, 64), (3, 16), (3, 4)]
+    assert [b.shape[-1] for b in batch['ball']] == [8, 8, 8]
+
+
+def test_training_lowers_the_loss_and_exports(tmp_path):
+    cfg = tiny_config(steps_per_epoch=25, epochs=4, precision='auto', lr=3e-3)
+    result = Trainer(cfg, tmp_path, BoxRoomSource(), progress=False).run()
+    losses = [row['train_loss'] for row in result.history]
+    assert len(losses) == 4
+    assert losses[-1] < losses[0] - 0.5, losses
+    errors = [row['val_mean_error_m'] for row in result.history]
+    assert max(errors) < 2.5, errors  # metres, map frame: the MAP stays inside the room
+    for name in ('config.yaml', 'checkpoint.pt', 'train_log.csv', 'learning_curve.png',
+                 'model.pt'):
+        assert (tmp_path / name).is_file(), name
+    assert (tmp_path / 'train_log.csv').read_text().count('\n') == 5
+    model = ObservationModel.load(tmp_path / 'model.pt', mesh_fingerprint='box' + '0' * 61)
+    assert model.metadata['training']['epochs'] == 4
+    scene = BoxRoomSource().build()
+    rng = np.random.default_rng(9)
+    pose = scene.sample_poses(1, rng)
+    mog = model.predict(scene.simulate(pose, rng)[0])
+    assert np.all(mog.means[:, :2] > -3) and np.all(mog.means[:, :2] < 9)
+
+
+def test_resume_reproduces_the_uninterrupted_run(tmp_path):
+    full = Trainer(tiny_config(epochs=2), tmp_path / 'full', BoxRoomSource(), progress=False)
+    full.run()
+    Trainer(tiny_config(epochs=1), tmp_path / 'split', BoxRoomSource(), progress=False).run()
+    resumed = Trainer(tiny_config(epochs=2), tmp_path / 'split', BoxRoomSource(),
+                      resume=True, progress=False)
+    resumed.run()
+    a, b = full.net.state_dict(), resumed.net.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [r['train_loss'] for r in full.history] == [r['train_loss'] for r in resumed.history]
+    # mesh-mcl export from the checkpoint gives the same network as the trainer's export.
+    out = export_checkpoint(tmp_path / 'split' / 'checkpoint.pt', tmp_path / 'again.pt')
+    m1 = ObservationModel.load(out, precision='fp32')
+    m2 = ObservationModel.load(tmp_path / 'full' / 'model.pt', precision='fp32')
+    cloud = BoxRoomSource().build().simulate(
+        BoxRoomSource().build().sample_poses(1, np.random.default_rng(2)),
+        np.random.default_rng(3))[0]
+    np.testing.assert_allclose(m1.predict(cloud).means, m2.predict(cloud).means, rtol=1e-6)
+
+
+def test_foreign_or_corrupt_checkpoints_are_refused(tmp_path):
+    Trainer(tiny_config(epochs=1), tmp_path, BoxRoomSource(), progress=False).run()
+    ckpt = tmp_path / 'checkpoint.pt'
+    assert read_checkpoint(ckpt)['epoch'] == 1
+    other = BoxRoomSource(fingerprint='f' * 64)
+    with pytest.raises(ModelFileError, match='another mesh|not on this one'):
+        Trainer(tiny_config(epochs=2), tmp_path, other, resume=True, progress=False).run()
+    changed = tiny_config(epochs=2)
+    changed.model.num_hypotheses = 4
+    with pytest.raises(ModelFileError, match='another model config'):
+        Trainer(changed, tmp_path, BoxRoomSource(), resume=True, progress=False).run()
+    ckpt.write_bytes(ckpt.read_bytes()[:1000])
+    with pytest.raises(ModelFileError, match='not a readable checkpoint'):
+        read_checkpoint(ckpt)
+    torch.save({'weights': torch.zeros(3)}, ckpt)
+    with pytest.raises(ModelFileError, match='not a mesh_mcl_ros training checkpoint'):
+        Trainer(tiny_config(epochs=2), tmp_path, BoxRoomSource(), resume=True,
+                progress=False).run()
+    with pytest.raises(ModelFileError, match='does not exist'):
+        read_checkpoint(tmp_path / 'nothing.pt')
+
+
+def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR='127.0.0.1', MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    trainer = Trainer(tiny_config(epochs=1, steps_per_epoch=2, val_size=0), out,
+                      BoxRoomSource(), progress=False)
+    trainer.run()
+    torch.save(trainer.net.state_dict(), os.path.join(out, f'rank{rank}.pt'))
+    torch.distributed.destroy_process_group()
+
+
+def test_ddp_two_process_step_on_gloo(tmp_path):
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, port, str(tmp_path)), nprocs=2, join=True)
+    r0 = torch.load(tmp_path / 'rank0.pt', weights_only=True)
+    r1 = torch.load(tmp_path / 'rank1.pt', weights_only=True)
+    params = [k for k in r0 if 'running_' not in k and 'num_batches' not in k]
+    for k in params:  # BatchNorm statistics stay per rank; weights are synchronised
+        assert torch.equal(r0[k], r1[k]), k  # gradients were averaged across the ranks
+    single = Trainer(tiny_config(epochs=1, steps_per_epoch=2, val_size=0), tmp_path / 'one',
+                     BoxRoomSource(), progress=False)
+    single.run()
+    s0 = single.net.state_dict()
+    assert any(not torch.equal(s0[k], r0[k]) for k in params if 'weight' in k)
+    assert (tmp_path / 'model.pt').is_file() and not (tmp_path / 'rank1').exists()
