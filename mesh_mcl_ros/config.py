@@ -303,6 +303,9 @@ class NodeConfig:
     #: Maximum filter update rate, Hz (paper: about 1 Hz).
     max_update_rate_hz: float = 1.0
     points_qos_depth: int = 5
+    #: Subscribe to points reliably (only matches reliable publishers, e.g. a bag replay;
+    #: drivers publish best effort, which the default sensor-data QoS matches).
+    points_qos_reliable: bool = False
     odom_qos_depth: int = 50
     initialpose_qos_depth: int = 1
     #: Standing still, the filter still updates at this rate, Hz (0: only after update_min_d /
