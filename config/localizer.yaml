@@ -26,6 +26,8 @@
       time_jump_threshold_s: 1.0
       diagnostics_period_s: 1.0
       points_qos_depth: 5
+      # true only for reliable publishers (a bag replay); drivers publish best effort
+      points_qos_reliable: false
       odom_qos_depth: 50
       initialpose_qos_depth: 1
       seed: 0

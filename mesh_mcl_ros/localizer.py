@@ -321,7 +321,7 @@ class Localizer:
     def reinitialize(self) -> None:
         """Global re-initialisation (nav2_amcl ``reinitialize_global_localization``)."""
         self.filter.initialize()
-        self._last_stamp = self._last_odom = None
+        self._last_stamp = self._last_odom = self._stamp = None
         self._force_update = True
 
     def set_initial_pose(self, pose_map_base: np.ndarray, covariance: np.ndarray) -> None:
@@ -330,7 +330,7 @@ class Localizer:
         pose = np.asarray(pose_map_base, dtype=np.float64).reshape(7)
         self.filter.set_pose(geometry.compose(pose, self.extrinsic),
                              shift_covariance(pose, covariance, self.extrinsic[:3]))
-        self._last_stamp = self._last_odom = None
+        self._last_stamp = self._last_odom = self._stamp = None
         self._force_update = True
 
     def request_nomotion_update(self) -> None:
@@ -344,11 +344,13 @@ class Localizer:
                                 geometry.inverse(self.extrinsic))
 
     def rate_limited(self, stamp: float) -> bool:
-        """True when a cloud at ``stamp`` (s) would be skipped by ``max_update_rate_hz`` now
-        (read-only; the node asks it from its callback thread)."""
-        rate, last = self.config.node.max_update_rate_hz, self._last_stamp
-        return not self._force_update and last is not None and rate > 0 \
-            and stamp - last < 1.0 / rate
+        """True when a cloud at ``stamp`` (s) would be skipped by ``max_update_rate_hz`` now,
+        counting an update in progress (read-only; the node asks it from its callback
+        thread)."""
+        rate = self.config.node.max_update_rate_hz
+        known = [t for t in (self._last_stamp, self._stamp) if t is not None]
+        return not self._force_update and bool(known) and rate > 0 \
+            and stamp - max(known) < 1.0 / rate
 
     @property
     def current_stamp(self) -> Optional[float]:

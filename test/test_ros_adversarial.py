@@ -151,9 +151,11 @@ def test_node_survives_adversarial_input():
             assert drv.spin_until(lambda: node.localizer.odometry.newest_stamp >= t + 0.03)
             drv.points_pub.publish(cloud_msg(t + 0.03, rng.uniform(-10, 10, (300, 3))
                                              .astype(np.float32)))
-            assert drv.spin_until(lambda: len(drv.poses) > poses_before, 10.0)
-            assert conversions.stamp_ns(drv.poses[-1].header.stamp) == round((t + 0.03) * 1e9)
-            values = conversions.diagnostics_values(drv.diagnostics[-1])
-            assert int(values['clouds_rejected']) == expected_rejected
+            want = round((t + 0.03) * 1e9)
+            assert drv.spin_until(lambda: any(conversions.stamp_ns(m.header.stamp) == want
+                                              for m in drv.poses[poses_before:]), 10.0)
+            # the diagnostics published after that update report the rejections
+            assert drv.spin_until(lambda: conversions.diagnostics_values(
+                drv.diagnostics[-1]).get('clouds_rejected') == str(expected_rejected))
         finally:
             drv.close()

@@ -21,6 +21,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Empty
 from test_localizer import cloud, EXTRINSIC, OracleSource, odom_of, uniform_sampler, walk
@@ -209,8 +210,8 @@ def test_reinitialize_spreads_then_reconverges(walked):
     drv, node, stamps, base, rng = walked
     before = len(drv.particles)
     drv.call(drv.reinit)
-    assert drv.spin_until(lambda: len(drv.particles) > before)
-    assert spread_xy(drv.particles[before]) > 5.0
+    # the node publishes the re-initialised set at once (a late converged set may precede it)
+    assert drv.spin_until(lambda: any(spread_xy(m) > 5.0 for m in drv.particles[before:]))
     drive(drv, stamps, base, rng, 750, 1500)
     assert drv.spin_until(lambda: conversions.stamp_s(drv.poses[-1].header.stamp)
                           > stamps[1400])
@@ -270,6 +271,7 @@ def test_parameter_file_sets_the_config(tmp_path):
     params = tmp_path / 'params.yaml'
     params.write_text('/**:\n  ros__parameters:\n    filter:\n      num_particles: 123\n'
                       '      kappa_s2r: 1\n    node:\n      global_frame_id: world\n'
+                      '      points_qos_reliable: true\n'
                       '    model:\n      sa_mlps: "[[8, 8], [16, 16], [32, 32]]"\n')
     stamps, base = walk(1.0)
     with ros_context() as ctx:
@@ -283,6 +285,8 @@ def test_parameter_file_sets_the_config(tmp_path):
             assert node.config.node.global_frame_id == 'world'
             assert node.config.model.sa_mlps == [[8, 8], [16, 16], [32, 32]]
             assert node.localizer.filter.particles.shape == (123, 7)
+            points = next(sub for sub in node.subscriptions if sub.topic_name == '/points')
+            assert points.qos_profile.reliability == ReliabilityPolicy.RELIABLE
             # every Config field is a declared parameter
             assert all(node.has_parameter(k) for k in Config().flat())
         finally:

@@ -103,7 +103,7 @@ class LocalizerNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                      qos.diagnostics())
         self.create_subscription(PointCloud2, 'points', self._on_points,
-                                 qos.points(node.points_qos_depth))
+                                 qos.points(node.points_qos_depth, node.points_qos_reliable))
         self.create_subscription(Odometry, 'odom', self._on_odom, qos.odom(node.odom_qos_depth))
         self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
                                  qos.initialpose(node.initialpose_qos_depth))

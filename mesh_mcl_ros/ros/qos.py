@@ -3,7 +3,7 @@
 =================  ======================================  =================================
 topic              profile                                 nav2_amcl
 =================  ======================================  =================================
-points (sub)       sensor data: best effort, volatile      scan: SensorDataQoS
+points (sub)       sensor data: best effort, volatile *    scan: SensorDataQoS
 odom (sub)         reliable, volatile, depth odom_qos      (tf)
 initialpose (sub)  reliable, volatile                      SystemDefaultsQoS
 pose (pub)         reliable, transient local, depth 1      amcl_pose: same
@@ -14,8 +14,9 @@ replay topics      reliable, volatile, depth REPLAY_DEPTH  (ros2 bag play defaul
 /clock (replay)    reliable, volatile, depth 1             (compatible with any subscriber)
 =================  ======================================  =================================
 
-A reliable publisher matches best-effort subscribers, so the replay's reliable profile feeds
-the node's sensor-data subscription as well as reliable tools.
+(*) reliable with ``node.points_qos_reliable``. A reliable publisher matches best-effort
+subscribers, so the replay's reliable profile feeds the node's sensor-data subscription as
+well as reliable tools; a reliable subscription does not match a best-effort driver.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ def _profile(depth: int, reliable: bool, latched: bool = False) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-def points(depth: int) -> QoSProfile:
-    """``points`` subscription: sensor data (best effort) so a slow node never stalls a driver."""
-    return _profile(depth, reliable=False)
+def points(depth: int, reliable: bool = False) -> QoSProfile:
+    """``points`` subscription: sensor data (best effort) so a slow node never stalls a driver;
+    ``reliable`` (``node.points_qos_reliable``) for reliable publishers such as a replay."""
+    return _profile(depth, reliable=reliable)
 
 
 def odom(depth: int) -> QoSProfile:
