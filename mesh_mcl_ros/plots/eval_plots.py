@@ -53,7 +53,8 @@ def plot_beta_error_map(path: str | Path, mesh: trimesh.Trimesh, floor_points: n
             sc = ax.scatter(q[:, 0], q[:, 1], c=values, s=QUERY_SIZE, cmap=cmap, vmin=0.0,
                             vmax=vmax, zorder=4, edgecolors='none')
             fig.colorbar(sc, ax=ax, label=label, shrink=0.8)
-            ax.set_title(f'{method}: {label}, storey {j} (z = {z:.1f} m)', fontsize=9)
+            ax.set_title(f'{label}, storey {j} (z = {z:.1f} m)', fontsize=9)
+    fig.suptitle(f'{method}: place recognition error and confidence beta')
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     return Path(path)
@@ -80,9 +81,10 @@ def plot_particle_snapshots(path: str | Path, mesh: trimesh.Trimesh, floor_point
         overlay_points(ax, np.asarray(snap.estimate)[None], color='tab:green', size=40.0,
                        label='estimate')
         err = float(np.linalg.norm(np.asarray(snap.estimate) - np.asarray(snap.truth)))
-        ax.set_title(f'{method}, step {snap.step}: error {err:.2f} m', fontsize=9)
+        ax.set_title(f'step {snap.step}: error {err:.2f} m', fontsize=9)
         if i == 0:
             ax.legend(loc='upper right', fontsize=7)
+    fig.suptitle(f'{method}, Continuous MCL, storey at z = {floor_z:.1f} m')
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     return Path(path)
