@@ -52,7 +52,6 @@ from mesh_mcl_ros.config import PoseConfig
 from mesh_mcl_ros.errors import InputError
 from mesh_mcl_ros.geometry import make_pose, quat_from_yaw
 from mesh_mcl_ros.mesh import Building, MeshMap
-from mesh_mcl_ros.mesh.volume import grid_spacing_of
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +60,9 @@ log = logging.getLogger(__name__)
 MAX_STEP_M = 0.25
 #: Heights above the floor at which graph edges and smoothed paths are ray-checked (m).
 EDGE_CHECK_HEIGHTS_M = (0.5, 1.0)
+#: Edges whose ends differ less than this in height are level (m; floor heights carry float32
+#: noise).
+LEVEL_TOL_M = 1e-4
 #: Half-width of the robot (m): nodes closer than this to a wall or drop are not walkable.
 ROBOT_RADIUS_M = 0.3
 #: Below this clearance an edge costs more, up to (1 + CLEARANCE_PENALTY) x its length.
@@ -142,9 +144,9 @@ class NavGraph:
         pts = np.asarray(building.floor_points, dtype=np.float64)
         self.points = pts
         self.mesh_map: MeshMap = building.mesh_map
-        self.spacing = grid_spacing_of(pts)
+        self.spacing = _grid_spacing(pts)
         i, j = self._neighbour_pairs(pts)
-        ok = ~self._blocked(pts[i], pts[j])
+        ok = ~edges_blocked(self.mesh_map, pts, i, j, self.spacing)
         i, j = i[ok], j[ok]
         n = len(pts)
         adj = sparse.coo_matrix((np.ones(2 * len(i)), (np.r_[i, j], np.r_[j, i])),
@@ -178,18 +180,27 @@ class NavGraph:
         return cls(building)
 
     def _neighbour_pairs(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """8-neighbours in (x, y) whose heights differ by at most MAX_STEP_M."""
-        scaled = pts * np.array([1.0, 1.0, self.spacing / MAX_STEP_M])
-        pairs = cKDTree(scaled).query_pairs(self.spacing * 1.01, p=np.inf,
-                                            output_type='ndarray')
-        same_column = np.all(np.abs(pts[pairs[:, 0], :2] - pts[pairs[:, 1], :2]) < 1e-6,
-                             axis=1)
-        pairs = pairs[~same_column]
-        return pairs[:, 0], pairs[:, 1]
-
-    def _blocked(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Segments ``a (N, 3)`` -> ``b`` cross the mesh at any check height above the floor."""
-        return segments_blocked(self.mesh_map, a, b)
+        """8-neighbours in (x, y) whose heights differ by at most MAX_STEP_M: columns are
+        hashed on the grid, neighbour columns found by binary search."""
+        idx = np.round((pts[:, :2] - pts[:, :2].min(axis=0)) / self.spacing).astype(np.int64)
+        ny = int(idx[:, 1].max()) + 3
+        key = (idx[:, 0] + 1) * ny + idx[:, 1] + 1
+        order = np.lexsort((pts[:, 2], key))
+        key_sorted = key[order]
+        per_column = int(np.bincount(np.unique(key, return_inverse=True)[1]).max())
+        out_i, out_j = [], []
+        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            target = key + dx * ny + dy
+            lo = np.searchsorted(key_sorted, target, side='left')
+            hi = np.searchsorted(key_sorted, target, side='right')
+            for m in range(per_column):
+                has = lo + m < hi
+                a = np.flatnonzero(has)
+                b = order[lo[has] + m]
+                near = np.abs(pts[b, 2] - pts[a, 2]) <= MAX_STEP_M
+                out_i.append(a[near])
+                out_j.append(b[near])
+        return np.concatenate(out_i), np.concatenate(out_j)
 
     def _clearance(self, adj: sparse.csr_matrix) -> np.ndarray:
         """Chebyshev distance to the nearest node missing one of its 8 edges, by erosion."""
@@ -223,6 +234,85 @@ class NavGraph:
                 seq.append(int(pred[seq[-1]]))
             out.append(np.array(seq[::-1], np.int64))
         return dist[np.asarray(targets)], out
+
+
+def _grid_spacing(pts: np.ndarray) -> float:
+    """Spacing of the floor grid: the commonest gap between distinct x values (m)."""
+    gaps = np.diff(np.unique(np.round(pts[:, 0], 6)))
+    if len(gaps) == 0:
+        raise InputError('a navigation graph needs floor points in more than one grid column')
+    return float(np.median(gaps))
+
+
+def edges_blocked(mesh_map: MeshMap, pts: np.ndarray, i: np.ndarray, j: np.ndarray,
+                  spacing: float, heights: tuple[float, ...] = EDGE_CHECK_HEIGHTS_M
+                  ) -> np.ndarray:
+    """Like :func:`segments_blocked` for grid edges ``pts[i] -> pts[j]``, with far fewer rays:
+    level edges along one grid line form runs, and one ray per run (restarted after each hit)
+    decides all of its edges. Sloped edges (stairs) get one ray each."""
+    a, b = pts[i], pts[j]
+    step = np.round((b[:, :2] - a[:, :2]) / spacing).astype(np.int64)
+    flip = (step[:, 0] < 0) | ((step[:, 0] == 0) & (step[:, 1] < 0))
+    i, j = np.where(flip, j, i), np.where(flip, i, j)
+    step[flip] *= -1
+    level = np.abs(pts[j, 2] - pts[i, 2]) < LEVEL_TOL_M
+    blocked = np.zeros(len(i), bool)
+    sloped = np.flatnonzero(~level)
+    blocked[sloped] = segments_blocked(mesh_map, pts[i[sloped]], pts[j[sloped]], heights)
+    for d in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        sel = np.flatnonzero(level & (step[:, 0] == d[0]) & (step[:, 1] == d[1]))
+        if len(sel):
+            blocked[sel] = _runs_blocked(mesh_map, pts, i[sel], j[sel], heights)
+    return blocked
+
+
+def _runs_blocked(mesh_map: MeshMap, pts: np.ndarray, i: np.ndarray, j: np.ndarray,
+                  heights: tuple[float, ...]) -> np.ndarray:
+    """Edges ``i -> j`` that all have one direction and no slope: chain them into runs (one
+    grid line, no gap) and cast along each run from its first undecided edge until every edge
+    is clear (before the hit) or blocked (holding the hit)."""
+    n = len(pts)
+    succ = np.full(n, -1)
+    succ[i] = j
+    edge_of = np.full(n, -1)                      # the edge leaving each node
+    edge_of[i] = np.arange(len(i))
+    has_pred = np.zeros(n, bool)
+    has_pred[j] = True
+    # walk all runs at once; ``chain`` lists edges run by run, in order along each run
+    node = i[~has_pred[i]]
+    run = np.arange(len(node))
+    chain_edge, chain_run = [], []
+    while len(node):
+        e = edge_of[node]
+        chain_edge.append(e)
+        chain_run.append(run)
+        node = succ[node]
+        keep = edge_of[node] >= 0
+        node, run = node[keep], run[keep]
+    chain_edge = np.concatenate(chain_edge)
+    chain_run = np.concatenate(chain_run)
+    order = np.argsort(chain_run, kind='stable')  # stable: keeps the order along each run
+    chain_edge = chain_edge[order]
+    run_len = np.bincount(chain_run)
+    run_first = np.r_[0, np.cumsum(run_len)[:-1]]
+    step = np.linalg.norm(pts[j[chain_edge[run_first]]] - pts[i[chain_edge[run_first]]],
+                          axis=1)
+    blocked = np.zeros(len(i), bool)
+    for h in heights:
+        cursor = np.zeros(len(run_len), np.int64)
+        active = np.arange(len(run_len))
+        while len(active):
+            lead = chain_edge[run_first[active] + cursor[active]]
+            a = pts[i[lead]]
+            unit = (pts[j[lead]] - a) / step[active][:, None]
+            t = mesh_map.cast(a + np.array([0.0, 0.0, h]), unit).astype(np.float64)
+            remaining = run_len[active] - cursor[active]
+            n_clear = np.minimum(np.floor(t / step[active]), remaining).astype(np.int64)
+            hit = n_clear < remaining
+            blocked[chain_edge[run_first[active[hit]] + cursor[active[hit]] + n_clear[hit]]] = True
+            cursor[active] += n_clear + 1
+            active = active[cursor[active] < run_len[active]]
+    return blocked
 
 
 def segments_blocked(mesh_map: MeshMap, a: np.ndarray, b: np.ndarray,
@@ -281,7 +371,8 @@ def generate_walk(building: Building, duration_s: float, rate_hz: float,
                               rng)
     path, leg_of = _dense_path(legs)
     path = _smooth_safely(graph, path)
-    stamps = np.arange(int(np.floor(duration_s * rate_hz)) + 1) / rate_hz
+    # + 1e-9: a duration of (n - 1) / rate gives n poses despite rounding
+    stamps = np.arange(int(np.floor(duration_s * rate_hz + 1e-9)) + 1) / rate_hz
     return _timed_poses(path, speeds[leg_of], stamps, height_m)
 
 

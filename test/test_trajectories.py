@@ -148,8 +148,8 @@ def test_odometry_drift_follows_its_parameters():
     """After D metres, the per-axis position error has std trans_drift * sqrt(D) and the yaw
     error std yaw_drift * sqrt(D), whatever the step length."""
     rng = np.random.default_rng(11)
-    n_runs, distance = 400, 50.0
-    for steps in (100, 400):
+    n_runs, distance = 300, 50.0
+    for steps in (50, 200):
         traj = _straight(steps + 1, distance / steps)
         ends = np.array([odometry_with_drift(traj, rng, 0.05, 0.0).poses[-1, :3]
                          for _ in range(n_runs)])

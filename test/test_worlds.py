@@ -99,11 +99,15 @@ def test_geometry_is_real_and_modest(name):
 @pytest.mark.parametrize('name', NAMES)
 def test_no_floor_point_inside_walls_pillars_or_stairs(name):
     b = world_building(name)
-    p = b.floor_points
+    order = np.argsort(b.floor_points[:, 0])
+    p = b.floor_points[order]
     solids = ('wall', 'partition', 'pillar', 'niche', 'stair', 'shaft', 'balustrade')
     for kind, _, lo, hi in part_boxes(world_mesh(name), solids):
-        inside = np.all((p[:, :2] > lo[:2] + 1e-6) & (p[:, :2] < hi[:2] - 1e-6), axis=1) \
-            & (p[:, 2] >= lo[2] - 1e-6) & (p[:, 2] < hi[2] - 1e-3)
+        a, c = np.searchsorted(p[:, 0], [lo[0], hi[0]])       # points within the x range
+        q = p[a:c]
+        inside = (q[:, 0] > lo[0] + 1e-6) & (q[:, 0] < hi[0] - 1e-6) \
+            & (q[:, 1] > lo[1] + 1e-6) & (q[:, 1] < hi[1] - 1e-6) \
+            & (q[:, 2] >= lo[2] - 1e-6) & (q[:, 2] < hi[2] - 1e-3)
         assert not inside.any(), f'{name}: floor point inside a {kind} box {lo}..{hi}'
 
 

@@ -96,11 +96,11 @@ def test_heavy_variant_keeps_every_storey_reachable(name):
 
 
 def test_closed_doors_are_panels_in_the_gap():
-    a = world_mesh('site', 'heavy')
+    a = world_mesh('apartment', 'heavy')
     info = a.metadata[LAYOUT_KEY]['as_built']
     doors = a.metadata[LAYOUT_KEY]['doors']
     assert info['closed_doors']
-    b = world_building('site', 'heavy')
+    b = world_building('apartment', 'heavy')
     for i in info['closed_doors']:
         d = doors[i]
         x0, y0, x1, y1 = d['gap']
