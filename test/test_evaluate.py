@@ -231,3 +231,35 @@ def test_too_short_sequences_refused(setup):
     with pytest.raises(ConfigError, match='reinit_every'):
         evaluate(building, short, {'decoder_conf': OracleSource(sequences)}, cfg2,
                  progress=False)
+
+
+def test_methods_in_paper_order_and_confidence_rule():
+    from mesh_mcl_ros.evaluation.mcl_runs import filter_config
+    from mesh_mcl_ros.evaluation.methods import make_methods
+
+    names = ['decoder_conf', 'scancontext', 'decoder', 'random', 'diffusion']
+    methods = make_methods({n: object() for n in names})
+    assert [m.name for m in methods] == ['random', 'scancontext', 'diffusion', 'decoder',
+                                         'decoder_conf']
+    fcfg = Config().filter
+    flags = {m.name: filter_config(m, fcfg).use_confidence for m in methods}
+    assert flags == {'random': False, 'scancontext': False, 'diffusion': False,
+                     'decoder': False, 'decoder_conf': True}
+    assert filter_config(methods[0], fcfg, inject_k=0).inject_k == 0
+
+
+@pytest.mark.parametrize('mode', ['noisy_gt', 'drift'])
+def test_odometry_modes_track_the_truth(setup, mode):
+    from mesh_mcl_ros import geometry
+
+    cfg, building, _, _ = setup
+    cfg2 = Config.from_dict(cfg.to_dict())
+    cfg2.set('eval.odometry', mode)
+    seq = make_query_sequences(building, cfg2, np.random.default_rng(11), num=1, steps=12,
+                               progress=False)[0]
+    pose = seq.truth[0]
+    for t in range(1, len(seq)):
+        pose = geometry.compose(pose, seq.deltas[t])
+    travelled = np.linalg.norm(np.diff(seq.truth[:, :3], axis=0), axis=1).sum()
+    drift = np.linalg.norm(pose[:3] - seq.truth[-1, :3])
+    assert 0.0 < drift < 0.5 * max(travelled, 1.0)
