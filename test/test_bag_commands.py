@@ -1,0 +1,140 @@
+"""``mesh-mcl simulate-bag`` and ``mesh-mcl localize-bag`` end to end (tiny sizes).
+
+simulate-bag: the clouds are the XT32 pattern ray-cast at the ground-truth LiDAR pose (points
+moved into the map lie on the mesh), odometry follows the ground truth, all three formats.
+localize-bag: the default core factory (mesh + exported model, fingerprint check, the model's
+preprocessing) on a bag of real hall scans, with an untrained tiny exported model: the run is
+reproducible, writes TUM + metrics, and a model made for another mesh is refused.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import open3d as o3d
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.cli import main
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.ros import bag_io, pointcloud2 as pc2
+from mesh_mcl_ros.ros.readers import odometry_from_msg, stamp_ns
+
+TOPICS = bag_io.Topics()
+
+
+def _hall_building(cfg: Config):
+    from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.worlds import build_world
+
+    return Building.from_mesh(build_world('hall'), cfg)
+
+
+def test_simulate_bag_writes_a_consistent_walk(tmp_path):
+    out = tmp_path / 'walk.bag'                     # ROS 1, the Hilti 2022 format
+    assert main(['simulate-bag', '--world', 'hall', '--out', str(out), '--format', 'ros1',
+                 '--duration', '1.0', '--seed', '3', '--tf']) == 0
+    with bag_io.BagReader(out) as bag:
+        n = bag.count(TOPICS.odom)                            # 1 s at 50 Hz, ends included
+        assert n in (50, 51) and bag.count(TOPICS.points) == (n + 4) // 5   # 10 Hz
+        assert bag.count(TOPICS.ground_truth) == n and bag.count(TOPICS.tf) == n
+        clouds = [m.msg for m in bag.messages([TOPICS.points])]
+        odom = [odometry_from_msg(m.msg) for m in bag.messages([TOPICS.odom])]
+    gt_t, gt = bag_io.read_poses(out, TOPICS.ground_truth)
+    mesh = _hall_building(Config()).mesh_map.to_trimesh()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    for msg in clouds[::3]:
+        assert msg.header.frame_id == 'lidar' and msg.point_step == pc2.XT32_POINT_STEP
+        rec = pc2.read_points(msg)
+        assert len(rec) > 30_000 and set(np.unique(rec['ring'])) <= set(range(32))
+        t = stamp_ns(msg.header.stamp) / 1e9
+        assert np.all((rec['timestamp'] >= t - 1e-6) & (rec['timestamp'] < t + 0.1))
+        i = int(np.argmin(np.abs(gt_t - t)))
+        world = geometry.transform_points(gt[i], pc2.read_xyz(msg))  # identity extrinsic
+        dist = scene.compute_distance(o3d.core.Tensor(world.astype(np.float32))).numpy()
+        assert np.quantile(dist, 0.95) < 0.1                 # range noise 2 cm
+    # odometry starts at the identity and follows the ground truth with small drift
+    np.testing.assert_allclose(odom[0][1], geometry.IDENTITY, atol=1e-9)
+    moved_gt = geometry.relative(gt[0], gt[-1])[:3]
+    moved_odom = odom[-1][1][:3]
+    assert np.linalg.norm(moved_gt) > 0.2
+    assert np.linalg.norm(moved_gt - moved_odom) < 0.1 * np.linalg.norm(moved_gt) + 0.05
+
+
+def test_simulate_bag_as_built_and_sqlite(tmp_path):
+    """sqlite3 and a heavy as-built world (the writer's three formats: test_bag_io)."""
+    out = tmp_path / 'walk_db'
+    assert main(['simulate-bag', '--world', 'hall', '--out', str(out), '--format', 'sqlite3',
+                 '--duration', '0.3', '--as-built', 'heavy']) == 0
+    assert bag_io.format_of(out) == 'sqlite3'
+    with bag_io.BagReader(out) as bag:
+        assert bag.count(TOPICS.points) in (3, 4) and TOPICS.tf not in bag.topics
+    assert main(['simulate-bag', '--world', 'hall', '--out', str(out)]) == 1   # exists
+
+
+# ---------------------------------------------------------------------------- localize-bag
+def _tiny_model(path, building, cfg: Config):
+    from mesh_mcl_ros.model import build_metadata, build_model, export_model
+
+    meta = build_metadata(cfg, building.mesh_map.fingerprint, building.volume_m3,
+                          building.mesh_map.bounds.mean(0).tolist(), 10.0)
+    export_model(build_model(cfg.model), path, meta)
+
+
+def _tiny_config() -> Config:
+    cfg = Config()
+    cfg.override(['model.sa_npoints=[64, 16, 4]', 'model.sa_nsamples=[8, 8, 8]',
+                  'model.sa_mlps=[[8, 8, 16], [16, 16, 32], [32, 32, 32]]',
+                  'model.global_mlp=[32, 32]', 'model.d_model=32', 'model.num_heads=2',
+                  'model.num_layers=1', 'model.dim_feedforward=64', 'model.num_points=256',
+                  'preprocess.num_points=256'])
+    return cfg
+
+
+def _standing_bag(path, building, cfg: Config, seconds: float = 1.5):
+    """Real hall scans from one pose, odometry standing still."""
+    from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    rng = np.random.default_rng(0)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor, full=True), cfg.noise)
+    pose = building.sampler.sample(1, rng)[0]
+    with bag_io.BagWriter(path, 'mcap') as bag:
+        for k in range(int(seconds * 50)):
+            t = 1_000_000_000 * 100 + k * 20_000_000
+            bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', geometry.IDENTITY)
+            bag.write_pose(TOPICS.ground_truth, t, 'map', pose)
+            if k % 5 == 0:
+                bag.write_cloud(TOPICS.points, t, 'lidar', xt32_cloud(sim, pose, t / 1e9, rng))
+
+
+def test_localize_bag_cli_default_factory(tmp_path, capsys):
+    cfg = _tiny_config()
+    building = _hall_building(cfg)
+    _tiny_model(tmp_path / 'tiny.pt', building, cfg)
+    _standing_bag(tmp_path / 'bag', building, cfg)
+    args = ['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
+            '--mesh', 'hall', '--json', '--set', 'filter.num_particles=200',
+            'filter.dbscan_min_samples=20']
+    runs = []
+    for k in range(2):
+        assert main(args + ['--out', str(tmp_path / f'out{k}')]) == 0
+        runs.append(json.loads(capsys.readouterr().out))
+    a, b = runs
+    assert a['updates'] == 2 and a['counters']['clouds'] == 15      # still: 1 Hz updates
+    assert a['counters']['rate_limited'] == 13 and a['counters']['dropped_no_odom'] == 0
+    assert set(a['metrics']) >= {'recall@4', 'recall@2', 'recall@1', 'recall@0.5',
+                                 'mean_error_m'} and a['metrics']['scored'] == 2
+    assert a['metrics'] == b['metrics']                              # reproducible
+    lines = (tmp_path / 'out0' / 'estimate.tum').read_text().split('\n')
+    assert len([ln for ln in lines if ln and not ln.startswith('#')]) == 2
+    assert (tmp_path / 'out0' / 'estimate.tum').read_text() == \
+        (tmp_path / 'out1' / 'estimate.tum').read_text()
+    used = Config.load(tmp_path / 'out0' / 'config.yaml')
+    assert used.preprocess.num_points == 256                         # the model's own
+    # a model trained for another mesh is refused
+    err = main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
+                '--mesh', 'apartment', '--out', str(tmp_path / 'o')])
+    assert err == 1 and 'trained for mesh' in capsys.readouterr().err
