@@ -384,6 +384,8 @@ def _plan_legs(graph: NavGraph, length_m: float, v_lo: float, v_hi: float,
     main = graph.main
     goal_level = min(GOAL_CLEARANCE_M, float(graph.clearance_m[main].max()))
     goals = main[graph.clearance_m[main] >= goal_level - 1e-9]
+    if len(goals) < 2:
+        goals = main
     current = int(goals[rng.integers(len(goals))])
     legs, total, heading = [], 0.0, None
     with tqdm(total=round(length_m), desc='walk', unit='m', disable=length_m < 500) as bar:
