@@ -163,15 +163,24 @@ def _core_mask(grid: _Grid, x: np.ndarray, eps: float, min_samples: int) -> np.n
         undecided = np.zeros(len(grid.keys), bool)
         undecided[cells] = True
         idx = np.flatnonzero(undecided[grid.cell_of])
-        core[idx] = _ball_counts(x, idx, eps) >= min_samples
+        core[idx] = _ball_counts(grid, x, cells, idx, eps) >= min_samples
     return core
 
 
-def _ball_counts(x: np.ndarray, idx: np.ndarray, eps: float) -> np.ndarray:
-    """Exact ``(len(idx),)`` number of points within eps of the points ``idx``."""
+def _ball_counts(grid: _Grid, x: np.ndarray, cells: np.ndarray, idx: np.ndarray,
+                 eps: float) -> np.ndarray:
+    """Exact ``(len(idx),)`` number of points within eps of the points ``idx`` (which lie in
+    ``cells``), counted among the points of the cells within reach only."""
     if len(idx) * len(x) <= _BRUTE_FORCE_PAIRS:
         return (cdist(x[idx], x, 'sqeuclidean') <= eps * eps).sum(axis=1)
-    return np.asarray(cKDTree(x).query_ball_point(x[idx], eps, return_length=True))
+    near = np.zeros(len(grid.keys), bool)
+    for offsets in (_ADJ_OFFSETS, _REACH_OFFSETS):
+        nb = grid.neighbours(cells, offsets)
+        near[nb[nb >= 0]] = True
+    others = x[near[grid.cell_of]]
+    if len(idx) * len(others) <= _BRUTE_FORCE_PAIRS:
+        return (cdist(x[idx], others, 'sqeuclidean') <= eps * eps).sum(axis=1)
+    return np.asarray(cKDTree(others).query_ball_point(x[idx], eps, return_length=True))
 
 
 def _cluster_cells(grid: _Grid, x: np.ndarray, core: np.ndarray, eps: float) -> np.ndarray:
