@@ -44,7 +44,9 @@ MISSING_REASONS = {
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser('evaluate', help='place recognition + MCL tables (paper Tables I, II)',
-                       description=__doc__.split('\n\n')[0])
+                       description='Place recognition (paper Table I), MCL Continuous and '
+                                   'Reinit (Table II) and the recovery experiment on a world '
+                                   'or a mesh.')
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument('--world', metavar='NAME', help='benchmark world (mesh-mcl world list)')
     where.add_argument('--mesh', metavar='FILE', help='building mesh / IFC file')
@@ -128,10 +130,10 @@ def build_sources(files: dict[str, str], map_building, cfg: Config, seed: int,
     from mesh_mcl_ros.baselines import make_source
 
     rng = np.random.default_rng([seed, BASELINE_STREAM])
-    sources = {name: make_source(name, cfg, map_building, rng=rng, progress=progress)
-               for name in ('random', 'scancontext')}
-    for name, path in files.items():
-        sources[name] = make_source(name, cfg, map_building, model_path=path)
+    sources = {name: make_source(name, cfg, map_building, model_path=path)
+               for name, path in files.items()}
+    for name in ('random', 'scancontext'):
+        sources[name] = make_source(name, cfg, map_building, rng=rng, progress=progress)
     missing = {m: why for m, why in MISSING_REASONS.items() if m not in sources}
     return sources, missing
 
@@ -141,24 +143,24 @@ def run(args: argparse.Namespace) -> int:
     from mesh_mcl_ros.evaluation import make_query_sequences
     from mesh_mcl_ros.evaluation.report import tables_markdown, write_outputs, write_plots
     from mesh_mcl_ros.mesh import Building
-    from mesh_mcl_ros.worlds import as_built, load_building_mesh
+    from mesh_mcl_ros.worlds import as_built, build_world, load_building_mesh
 
     cfg = resolve_config(args)
     seed = cfg.eval.seed
     progress = True
-    spec = args.world or args.mesh
     dataset = args.world or Path(args.mesh).stem
     files = assign_models(args.model, args.model_conf, args.diffusion)
     log.info('models: %s', files)
 
-    map_mesh = load_building_mesh(spec)
+    map_mesh = build_world(args.world) if args.world else load_building_mesh(args.mesh)
     map_building = Building.from_mesh(map_mesh, cfg)
+    # models first: a file made for another mesh is refused before any simulation
+    sources, missing = build_sources(files, map_building, cfg, seed, progress)
     level = cfg.eval.as_built_level
     query_building = Building.from_mesh(as_built(map_mesh, level, seed), cfg)
     sequences = make_query_sequences(query_building, cfg,
                                      np.random.default_rng([seed, SEQUENCE_STREAM]),
                                      progress=progress)
-    sources, missing = build_sources(files, map_building, cfg, seed, progress)
     for name, why in missing.items():
         log.warning('%s not evaluated: %s', name, why)
     command = command_line(args)
