@@ -51,7 +51,8 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
     particles = np.asarray(particles, float)
     n = len(particles)
     sigma = motion_sigmas(delta, dt_s, cfg)
-    noise = rng.standard_normal((n, 6)) * sigma
+    noise = rng.standard_normal((n, 6))
+    noise *= sigma
     # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
     q_noisy = quat_multiply(delta[3:7], quat_from_rotvec(noise[:, 3:]))
     t_noisy = delta[:3] + noise[:, :3]
@@ -90,12 +91,11 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def quat_from_rotvec(rv: np.ndarray) -> np.ndarray:
-    """Unit xyzw quaternions ``(N, 4)`` from rotation vectors ``(N, 3)`` (radians)."""
-    rv = np.asarray(rv, float)
-    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    # sin(half) / angle, with its limit 1/2 - angle^2 / 48 near zero
-    small = angle < 1e-6
-    scale = np.where(small, 0.5 - angle ** 2 / 48.0,
-                     np.sin(half) / np.where(small, 1.0, angle))
-    return np.concatenate([rv * scale, np.cos(half)], axis=-1)
+    """Unit xyzw quaternions ``(N, 4)`` from rotation vectors ``(N, 3)`` (radians):
+    ``[sin(a/2) rv / a, cos(a/2)]`` with ``a = |rv|`` (``np.sinc`` handles ``a = 0``)."""
+    half = 0.5 * np.asarray(rv, float)
+    h = np.sqrt(np.einsum('ij,ij->i', half, half))
+    q = np.empty((len(half), 4))
+    q[:, :3] = half * np.sinc(h / np.pi)[:, None]
+    q[:, 3] = np.cos(h)
+    return q
