@@ -1,0 +1,142 @@
+"""``mesh-mcl demo``: a short walk replayed through the real ROS node, its numbers and pictures.
+
+The first end-to-end test injects the exact ground-truth oracle (``demo.TruthSource``: a MoG
+on the true position plus decoys) so that it checks the plumbing (simulated bag -> replay ->
+node -> listener -> scoring -> pictures) without a trained model; the second runs the shipped
+model and checks real convergence (skipped while the asset is missing). The rest are unit
+tests of the scoring and frame selection.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+from PIL import Image
+import pytest
+
+from mesh_mcl_ros import cli, demo
+from mesh_mcl_ros.errors import InputError, ModelFileError
+from mesh_mcl_ros.plots import demo_plots
+
+SHIPPED = demo.ASSETS_DIR / f'{demo.DEFAULT_WORLD}.pt'
+PICTURES = ('particles.gif', 'particles_strip.png', 'trajectory.png', 'error_beta.png')
+#: Smallest plausible sizes of the pictures, bytes (a blank figure is far smaller).
+MIN_PNG_BYTES = 20_000
+MIN_GIF_BYTES = 20_000
+
+
+def _check_pictures(out) -> None:
+    for name in PICTURES:
+        path = out / name
+        assert path.is_file(), f'{name} missing'
+        assert path.stat().st_size > (MIN_GIF_BYTES if name.endswith('.gif') else MIN_PNG_BYTES)
+        with Image.open(path) as im:
+            assert im.size[0] > 300 and im.size[1] > 200
+            if name.endswith('.gif'):
+                assert im.n_frames > 1
+            # not a blank canvas: many distinct colours
+            assert len(im.convert('RGB').getcolors(maxcolors=1 << 16) or range(1 << 16)) > 20
+
+
+def test_quick_demo_through_the_node_with_the_oracle(tmp_path):
+    stdout = io.StringIO()
+    opts = demo.DemoOptions(quick=True, out=tmp_path, oracle=True)
+    result = demo.run_demo(opts, stdout=stdout)
+    s = result.summary
+    walk_s = demo.QUICK_DURATION_S
+    # ~1 Hz updates (node.max_update_rate_hz) over the walk, all seen by the listener
+    assert 0.8 * walk_s <= s['updates'] <= walk_s + 2 and s['listener_missed'] == 0
+    assert s['node']['updates'] == s['updates']
+    assert s['bag']['clouds'] == int(walk_s * demo.CLOUD_RATE_HZ) + 1
+    # the oracle's MoG sits on the truth: the filter locks on at once and stays there
+    assert s['final_error_m'] < 1.0 and s['time_to_first_fix_s'] is not None
+    assert s['time_to_first_fix_s'] < 5.0 and s['recall@1_after_fix'] >= 0.9
+    assert s['mean_error_after_fix_m'] < 0.75 and s['converged_fraction'] > 0.7
+    assert s['median_beta'] == pytest.approx(demo.ORACLE_BETA, abs=1e-3)
+    last = result.records[-1]
+    # the particle cloud and the hypotheses of the last update came through the topics
+    assert last.particles is not None and last.particles.shape == (1000, 3)
+    assert np.mean(np.linalg.norm(last.particles - last.truth, axis=1) < 1.0) > 0.7
+    assert last.means is not None and len(last.means) == 1 + demo.ORACLE_DECOYS
+    assert np.min(np.linalg.norm(last.means - last.truth, axis=1)) < 0.05
+    # the truth the records use is the walk's (bag /ground_truth interpolated at the stamps)
+    walk = result.bag.walk
+    i = int(np.argmin(np.abs(result.bag.stamps_s() - last.stamp_ns / 1e9)))
+    assert np.linalg.norm(walk.poses[i, :3] - last.truth) < 0.05
+    # stdout: one line per update, then the summary
+    lines = stdout.getvalue().splitlines()
+    assert sum(line.startswith('update ') for line in lines) == s['updates']
+    assert any(line.startswith('summary (TruthSource') for line in lines)
+    # files
+    rows = list(csv.DictReader((tmp_path / 'updates.csv').open()))
+    assert len(rows) == s['updates']
+    assert float(rows[-1]['error_m']) == pytest.approx(s['final_error_m'], abs=1e-3)
+    saved = json.loads((tmp_path / 'summary.json').read_text())
+    assert saved['updates'] == s['updates'] and set(saved['stage_s']) >= {
+        'world', 'bag', 'localize', 'summary', 'pictures', 'total'}
+    assert (tmp_path / 'config.yaml').is_file() and (tmp_path / demo.BAG_NAME).is_dir()
+    _check_pictures(tmp_path)
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(),
+                    reason=f'no shipped model {SHIPPED} yet (the lead trains it)')
+def test_quick_demo_with_the_shipped_model_converges(tmp_path, capsys):
+    assert cli.main(['demo', '--quick', '--out', str(tmp_path)]) == 0
+    s = json.loads((tmp_path / 'summary.json').read_text())
+    assert s['source'].startswith('model ') and s['updates'] >= 0.8 * demo.QUICK_DURATION_S
+    assert s['final_error_m'] < 1.0, f'did not converge: {s}'
+    assert s['time_to_first_fix_s'] is not None
+    out = capsys.readouterr().out
+    assert 'time to first fix' in out
+    _check_pictures(tmp_path)
+
+
+def test_a_missing_model_names_the_training_command(tmp_path, monkeypatch):
+    with pytest.raises(ModelFileError, match='mesh-mcl train --mesh apartment --out'):
+        demo.resolve_model(demo.DemoOptions(model=str(tmp_path / 'missing.pt')))
+    with pytest.raises(ModelFileError, match='needs --model'):
+        demo.resolve_model(demo.DemoOptions(mesh=str(tmp_path / 'house.ply')))
+    monkeypatch.setattr(demo, 'ASSETS_DIR', tmp_path)
+    with pytest.raises(ModelFileError, match='--oracle'):
+        demo.resolve_model(demo.DemoOptions())
+    assert cli.main(['demo', '--model', str(tmp_path / 'missing.pt'),
+                     '--out', str(tmp_path / 'o')]) == 1
+    with pytest.raises(InputError, match='--duration'):
+        demo.DemoOptions(duration_s=0.0).validate()
+
+
+def _record(i: int, error: float) -> demo.UpdateRecord:
+    return demo.UpdateRecord(index=i + 1, t_s=float(i), stamp_ns=i, position=np.zeros(3),
+                             yaw=0.0, truth=np.array([error, 0.0, 0.0]), error_m=error,
+                             beta=0.5, clusters=1, converged=error < 1.0, n_eff=10.0,
+                             model_latency_ms=1.0)
+
+
+def test_summary_counts_from_the_first_fix():
+    errors = [8.0, 6.0, 0.8, 0.4, 1.5, 0.3]
+    s = demo.summarize([_record(i, e) for i, e in enumerate(errors)])
+    assert s['time_to_first_fix_s'] == 2.0 and s['updates_to_first_fix'] == 3
+    assert s['recall@1_after_fix'] == pytest.approx(3 / 4)
+    assert s['recall@0.5_after_fix'] == pytest.approx(2 / 4)
+    assert s['recall@1_overall'] == pytest.approx(3 / 6)
+    assert s['mean_error_m'] == pytest.approx(np.mean(errors))
+    assert s['final_error_m'] == 0.3
+    never = demo.summarize([_record(i, 5.0) for i in range(3)])
+    assert never['time_to_first_fix_s'] is None and never['recall@1_after_fix'] is None
+    with pytest.raises(InputError):
+        demo.summarize([])
+
+
+def test_key_frames_and_storeys():
+    frames = [demo_plots.Frame(float(i), None, np.zeros(3), np.zeros(3), None,
+                               10.0 - i if i < 8 else 0.2, 0.5, 1, False) for i in range(30)]
+    keys = demo_plots.key_frames(frames, 6, 1.0)
+    # the start, the first fix (frame 8) and the end are among the 6 frames
+    assert list(keys) == [0, 4, 8, 15, 22, 29]
+    assert list(demo_plots.select_frames(30, 4)) == [0, 10, 19, 29]
+    np.testing.assert_array_equal(
+        demo_plots.storey_of(np.array([-0.4, 0.7, 2.6, 3.7, 9.0]), np.array([0.0, 3.0])),
+        [0, 0, 1, 1, 1])
