@@ -40,10 +40,11 @@ _CELL_SHRINK = 1.0 - 1e-9
 _REACH = 4
 #: Most cells a grid may span (its integer keys must not overflow int64).
 _MAX_KEYS = 2.0 ** 62
-#: Largest padded grid (cells) for which cell look-ups use a dense table (else binary search).
-_DENSE_MAX_CELLS = 4_000_000
-#: ... and at most this many cells per point (a sparse cloud searches its sorted keys).
+#: Cell look-ups use a key -> cell table initialised to "empty" when the padded grid has at
+#: most this many cells per point, an uninitialised one with a key check up to this many
+#: cells in all, and binary search over the sorted keys beyond.
 _DENSE_MAX_RATIO = 256
+_DENSE_MAX_CELLS = 4_000_000
 #: With at most this many touching-cell components, component pairs are pre-selected by their
 #: bounding boxes (else by gathering the cells within reach).
 _BBOX_MAX_COMPONENTS = 16
@@ -51,7 +52,7 @@ _BBOX_MAX_COMPONENTS = 16
 #: without the super-cell bound first.
 _DIRECT_GATHER = 100_000
 #: Exact ball counts by brute force up to this many point pairs (else a KD-tree).
-_BRUTE_FORCE_PAIRS = 100_000
+_BRUTE_FORCE_PAIRS = 200_000
 #: Exact reachable-cell counts are gathered for at most this many (cell, offset) pairs; past
 #: it the undecided points go straight to the KD-tree.
 _MAX_GATHER = 2_000_000
@@ -110,17 +111,25 @@ class _Grid:
             self.ijk @ self.strides, return_inverse=True, return_counts=True)
         self.cell_of = self.cell_of.reshape(-1)
         size = int(np.prod(self.dims))
-        self.table = None
-        if size <= min(_DENSE_MAX_CELLS, _DENSE_MAX_RATIO * len(x)):
+        self.table, self.checked = None, False
+        if size <= _DENSE_MAX_RATIO * len(x):
             self.table = np.full(size, -1, np.int32)
+        elif size <= _DENSE_MAX_CELLS:
+            # a mostly empty grid: leave the table uninitialised (no memset) and accept a
+            # look-up only where the cell it names has the key asked for
+            self.table, self.checked = np.empty(size, np.int32), True
+        if self.table is not None:
             self.table[self.keys] = np.arange(len(self.keys))
 
     def neighbours(self, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """``(len(cells), len(offsets))`` index of the cell at each offset, -1 where empty."""
         nk = self.keys[cells][:, None] + (offsets @ self.strides)[None, :]
-        if self.table is not None:
+        if self.table is not None and not self.checked:
             return self.table[nk]
-        idx = np.minimum(np.searchsorted(self.keys, nk), len(self.keys) - 1)
+        if self.table is not None:
+            idx = np.clip(self.table[nk], 0, len(self.keys) - 1)
+        else:
+            idx = np.minimum(np.searchsorted(self.keys, nk), len(self.keys) - 1)
         return np.where(self.keys[idx] == nk, idx, -1)
 
     def block_counts(self, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
