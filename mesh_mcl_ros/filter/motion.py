@@ -20,7 +20,6 @@ N = 1000 it is ~20x faster than building scipy ``Rotation`` objects, and the fil
 from __future__ import annotations
 
 import numpy as np
-from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import MotionConfig
 from mesh_mcl_ros.errors import InputError
 
@@ -30,7 +29,8 @@ def motion_sigmas(delta: np.ndarray, dt_s: float, cfg: MotionConfig) -> np.ndarr
     ``(7,)`` (body-frame relative pose) taken over ``dt_s`` seconds."""
     delta = np.asarray(delta, float)
     trans = float(np.linalg.norm(delta[:3]))
-    rot = float(geometry.rotation(delta).magnitude())
+    q = delta[3:7] / np.linalg.norm(delta[3:7])
+    rot = float(2.0 * np.arctan2(np.linalg.norm(q[:3]), abs(q[3])))    # rotation angle
     dt_s = max(float(dt_s), 0.0)
     sigma_t = cfg.trans_per_m * trans + cfg.trans_per_s * dt_s
     sigma_r = cfg.rot_per_rad * rot + cfg.rot_per_s * dt_s
@@ -54,7 +54,7 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
     noise = rng.standard_normal((n, 6))
     noise *= sigma
     # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
-    q_noisy = quat_multiply(delta[3:7], quat_from_rotvec(noise[:, 3:]))
+    q_noisy = quat_from_rotvec(noise[:, 3:]) @ left_product_matrix(delta[3:7]).T
     t_noisy = delta[:3] + noise[:, :3]
     q = particles[:, 3:7]
     out = np.empty_like(particles)
@@ -74,6 +74,15 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw,
                      aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
+def left_product_matrix(a: np.ndarray) -> np.ndarray:
+    """``(4, 4)`` matrix ``L`` with ``a * b = L @ b`` for xyzw quaternions (one fixed ``a``)."""
+    x, y, z, w = np.asarray(a, float)
+    return np.array([[w, -z, y, x],
+                     [z, w, -x, y],
+                     [-y, x, w, z],
+                     [-x, -y, -z, w]])
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
