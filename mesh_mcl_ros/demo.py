@@ -628,7 +628,10 @@ def run_demo(opts: DemoOptions, cfg: Optional[Config] = None,
     with stage('pictures', timings):
         files.update(demo_plots.write_demo_pictures(
             out, scene.map_mesh, scene.building.floor_points, scene.floor_heights,
-            demo_plots.frames_of(records), truth_path=gt_poses[:, :3],
+            demo_plots.frames_of(records, run.initial_particles,
+                                 interpolate_truth(np.array([bag.start_ns / 1e9]), gt_stamps,
+                                                   gt_poses)[0]),
+            truth_path=gt_poses[:, :3],
             truth_t=gt_stamps - bag.start_ns / 1e9,
             max_gif_frames=QUICK_GIF_FRAMES if opts.quick else GIF_FRAMES,
             strip_frames=STRIP_FRAMES, fix_radius_m=FIX_RADIUS_M, tight_radius_m=TIGHT_RADIUS_M,

@@ -57,11 +57,12 @@ COLORS = {'particles': 'k', 'truth': 'tab:orange', 'estimate': 'tab:blue',
 class Frame:
     """One filter update as drawn: time (s since the bag start), particles ``(N, 3)`` (or
     None), estimate ``(3,)``, truth ``(3,)``, MoG means ``(K, 3)`` (or None), error (m),
-    beta, clusters, converged."""
+    beta, clusters, converged. The global initialisation is a frame without an estimate
+    (``estimate`` None, error and beta NaN)."""
 
     t_s: float
     particles: Optional[np.ndarray]
-    estimate: np.ndarray
+    estimate: Optional[np.ndarray]
     truth: np.ndarray
     means: Optional[np.ndarray]
     error_m: float
@@ -69,11 +70,24 @@ class Frame:
     clusters: int
     converged: bool
 
+    @property
+    def is_update(self) -> bool:
+        return self.estimate is not None
 
-def frames_of(records: Sequence[Any]) -> list[Frame]:
-    """Frames of ``demo.UpdateRecord`` s (any objects with the same attributes)."""
-    return [Frame(r.t_s, r.particles, np.asarray(r.position), np.asarray(r.truth), r.means,
-                  r.error_m, r.beta, r.clusters, r.converged) for r in records]
+
+def frames_of(records: Sequence[Any], initial_particles: Optional[np.ndarray] = None,
+              initial_truth: Optional[np.ndarray] = None) -> list[Frame]:
+    """Frames of ``demo.UpdateRecord`` s (any objects with the same attributes), after a
+    frame of the global initialisation at t = 0 when ``initial_particles`` ``(N, 3)`` and
+    ``initial_truth`` ``(3,)`` are given."""
+    frames = [Frame(r.t_s, r.particles, np.asarray(r.position), np.asarray(r.truth), r.means,
+                    r.error_m, r.beta, r.clusters, r.converged) for r in records]
+    if initial_particles is not None and initial_truth is not None:
+        nan = float('nan')
+        frames.insert(0, Frame(0.0, np.asarray(initial_particles), None,
+                               np.asarray(initial_truth, dtype=np.float64), None, nan, nan, 0,
+                               False))
+    return frames
 
 
 def storey_of(z: np.ndarray, floor_heights: np.ndarray) -> np.ndarray:
@@ -112,6 +126,9 @@ def _panel_size(mesh: trimesh.Trimesh, width_in: float) -> tuple[float, float]:
 
 
 def _title(f: Frame) -> str:
+    if not f.is_update:
+        n = 0 if f.particles is None else len(f.particles)
+        return f't = {f.t_s:5.1f} s   global initialisation: {n} particles, no initial pose'
     return (f't = {f.t_s:5.1f} s   error {f.error_m:5.2f} m   beta {f.beta:4.2f}   '
             f'clusters {f.clusters}   {"converged" if f.converged else "not converged"}')
 
@@ -149,7 +166,8 @@ class _StoreyPanel:
         self.particles.set_offsets(self._here(f.particles, heights))
         self.means.set_offsets(self._here(f.means, heights))
         self.truth.set_offsets(self._here(f.truth[None], heights))
-        self.estimate.set_offsets(self._here(f.estimate[None], heights))
+        self.estimate.set_offsets(self._here(None if f.estimate is None else f.estimate[None],
+                                             heights))
         t = np.asarray(trail, dtype=np.float64).reshape(-1, 3).copy()
         t[storey_of(t[:, 2], heights) != self.j] = np.nan   # breaks the line off-storey
         self.trail.set_data(t[:, 0], t[:, 1])
@@ -231,8 +249,9 @@ def plot_keyframe_strip(path: str | Path, mesh: trimesh.Trimesh, floor_points: n
             ax = fig.add_subplot(len(heights), len(chosen), j * len(chosen) + c + 1)
             panel = _StoreyPanel(ax, mesh, j, float(z), floor_points, grid_spacing_m)
             panel.show(f, trail, heights)
-            ax.set_title(f'storey {j}, t = {f.t_s:.0f} s: {f.error_m:.1f} m, '
-                         f'beta {f.beta:.2f}', fontsize=7)
+            ax.set_title(f'storey {j}, t = {f.t_s:.0f} s: ' + (
+                f'{f.error_m:.1f} m, beta {f.beta:.2f}' if f.is_update else 'initialisation'),
+                fontsize=7)
             # tick labels on the outer panels only (text is most of the drawing time)
             ax.tick_params(labelsize=6, labelleft=c == 0, labelbottom=j == len(heights) - 1)
             ax.set_xlabel('x [m]' if j == len(heights) - 1 else '', fontsize=7)
@@ -252,6 +271,7 @@ def plot_trajectories(path: str | Path, mesh: trimesh.Trimesh, floor_points: np.
     """PNG, one panel per storey: the true path ``(T, 3)`` (orange), the estimates as dots
     coloured by their error (0..ERROR_MAX_M m), the first fix ringed."""
     heights = np.asarray(floor_heights, dtype=np.float64).reshape(-1)
+    frames = [f for f in frames if f.is_update]
     w, h = _panel_size(mesh, PANEL_IN)
     fig = Figure(figsize=(w * len(heights) + 1.0, h))
     est = np.array([f.estimate for f in frames]).reshape(-1, 3)
@@ -286,6 +306,7 @@ def plot_error_beta(path: str | Path, frames: Sequence[Frame], fix_radius_m: flo
                     tight_radius_m: float) -> Path:
     """PNG: error (m), beta and DBSCAN clusters over time; the first fix as a dashed line,
     converged updates shaded."""
+    frames = [f for f in frames if f.is_update]
     t = np.array([f.t_s for f in frames])
     err = np.array([f.error_m for f in frames])
     beta = np.array([f.beta for f in frames])

@@ -12,9 +12,15 @@
 * a player node publishing the bag's ``/points`` and ``/odom`` with
   :func:`mesh_mcl_ros.ros.replay.play` at ``replay_rate`` times real time.
 
-The localizer and the listener are spun by a ``MultiThreadedExecutor`` in a background thread,
-the replay runs in the calling thread, the node's worker thread runs the filter. Every wait is
-bounded; the context is shut down on every exit path.
+Before the replay the listener calls the node's ``reinitialize_global_localization`` service
+(as a user starting global localization would) and keeps the particle cloud the node
+publishes in reply: the global initialisation, the first frame of the demo's animation.
+
+The localizer and the listener each have a ``SingleThreadedExecutor`` spinning in its own
+background thread (rclpy's ``MultiThreadedExecutor`` delivered the 50 Hz odometry late and
+out of order on these 2 loaded cores: 319 of 500 samples, and clouds then dropped for lack of
+odometry), the replay runs in the calling thread, the node's worker thread runs the filter.
+Every wait is bounded; the context is shut down on every exit path.
 """
 
 from __future__ import annotations
@@ -30,8 +36,9 @@ from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from std_srvs.srv import Empty
 from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
@@ -47,8 +54,6 @@ log = logging.getLogger(__name__)
 
 LISTENER_NAME = 'mesh_mcl_demo_listener'
 PLAYER_NAME = 'mesh_mcl_demo_replay'
-#: Executor threads: the localizer's callbacks and the listener's run side by side.
-EXECUTOR_THREADS = 2
 #: Wait this long for publishers and subscribers to match before playing, seconds.
 MATCH_WAIT_S = 10.0
 #: After the bag is played: the run ends once every received cloud was taken by the worker,
@@ -70,12 +75,15 @@ class NodeRun:
         node_diagnostics: the node's final diagnostics figures (counters, latencies).
         published: messages published per bag topic.
         missed: updates the node made whose ``pose`` or ``/diagnostics`` the listener lacks.
+        initial_particles: ``(N, 3)`` particle positions of the global initialisation (None
+            when the node did not answer the re-initialisation request in time).
     """
 
     updates: list[NodeUpdate]
     node_diagnostics: dict[str, Any]
     published: dict[str, int] = field(default_factory=dict)
     missed: int = 0
+    initial_particles: Optional[np.ndarray] = None
 
 
 def parameter_overrides(cfg: Config) -> list[Parameter]:
@@ -126,6 +134,9 @@ class DemoListener:
         n.create_subscription(MarkerArray, 'hypotheses', self._on_hypotheses, qos.hypotheses())
         n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                               qos.diagnostics())
+        self.reinitialize = n.create_client(Empty, 'reinitialize_global_localization')
+        self.initial_particles: Optional[np.ndarray] = None
+        self._awaiting_initial = False
 
     # ------------------------------------------------------------------ callbacks
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -139,7 +150,11 @@ class DemoListener:
         xyz = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses],
                        dtype=np.float64).reshape(-1, 3)
         with self._lock:
-            self.particles[conversions.stamp_ns(msg.header.stamp)] = xyz
+            if self._awaiting_initial and not self.poses:
+                self.initial_particles = xyz
+                self._awaiting_initial = False
+            else:
+                self.particles[conversions.stamp_ns(msg.header.stamp)] = xyz
 
     def _on_hypotheses(self, msg: MarkerArray) -> None:
         stamps = [m.header.stamp for m in msg.markers if m.action == Marker.ADD]
@@ -174,6 +189,20 @@ class DemoListener:
         stamp, pose, cov = self.poses[k - 1]
         return NodeUpdate(k, stamp, pose, cov, dict(self.diagnostics[k]),
                           self.particles.get(stamp), self.means.get(stamp))
+
+    def request_global_initialisation(self, timeout_s: float) -> Optional[np.ndarray]:
+        """Call ``reinitialize_global_localization`` and wait (bounded) for the particle
+        cloud the node publishes in reply; returns its positions ``(N, 3)`` or None."""
+        if not self.reinitialize.wait_for_service(timeout_sec=timeout_s):
+            log.warning('no reinitialize_global_localization service within %.0f s', timeout_s)
+            return None
+        with self._lock:
+            self._awaiting_initial = True
+        future = self.reinitialize.call_async(Empty.Request())
+        _wait(lambda: future.done() and self.initial_particles is not None, timeout_s)
+        with self._lock:
+            self._awaiting_initial = False
+            return self.initial_particles
 
     # ------------------------------------------------------------------ results
     @property
@@ -219,7 +248,8 @@ def localize_through_node(bag_path: str, cfg: Config, source: Any, building: Any
     """
     ctx = Context()
     rclpy.init(context=ctx, domain_id=int(domain_id))
-    node = listener = player = executor = thread = None
+    node = listener = player = None
+    spinners: list[tuple[SingleThreadedExecutor, threading.Thread]] = []
     try:
         node = LocalizerNode(CoreFactory(source=source, building=building, rng=rng),
                              context=ctx, parameter_overrides=parameter_overrides(cfg))
@@ -228,14 +258,16 @@ def localize_through_node(bag_path: str, cfg: Config, source: Any, building: Any
             bind(node.localizer)
         listener = DemoListener(ctx, on_update)
         player = rclpy.create_node(PLAYER_NAME, context=ctx)
-        executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=ctx)
-        executor.add_node(node)
-        executor.add_node(listener.node)
-        thread = threading.Thread(target=executor.spin, name='demo-executor', daemon=True)
-        thread.start()
+        for name, n in (('localizer', node), ('listener', listener.node)):
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(n)
+            thread = threading.Thread(target=executor.spin, name=f'demo-{name}', daemon=True)
+            thread.start()
+            spinners.append((executor, thread))
         if not _wait(lambda: listener.node.count_publishers('pose') > 0
-                     and listener.node.count_publishers('/diagnostics') > 0, MATCH_WAIT_S):
+                     and listener.node.count_publishers('particle_cloud') > 0, MATCH_WAIT_S):
             log.warning('the listener did not discover the node within %.0f s', MATCH_WAIT_S)
+        initial = listener.request_global_initialisation(MATCH_WAIT_S)
         stats = play(player, str(bag_path), ReplayOptions(
             rate=replay_rate, topics=[topics.points, topics.odom],
             wait_for_subscribers_s=MATCH_WAIT_S))
@@ -245,11 +277,10 @@ def localize_through_node(bag_path: str, cfg: Config, source: Any, building: Any
         missed = max(0, made - len(updates))
         if missed:
             log.warning('the listener lacks %d of the %d updates the node made', missed, made)
-        return NodeRun(updates, node.diagnostics(), dict(stats.published), missed)
+        return NodeRun(updates, node.diagnostics(), dict(stats.published), missed, initial)
     finally:
-        if executor is not None:
+        for executor, thread in spinners:
             executor.shutdown(timeout_sec=2.0)
-        if thread is not None:
             thread.join(timeout=DRAIN_WAIT_S)
         for n in (player, node):
             if n is not None:
