@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
@@ -47,8 +49,9 @@ ESTIMATE_SIZE = 90.0
 MEAN_SIZE = 70.0
 #: Share of the figure height kept under the panels for the legend (GIF; strip per row).
 LEGEND_SPACE = 0.08
-#: Colour scale of the trajectory figure's error dots, metres.
+#: Colour scale of the trajectory figure's error dots, metres, and its colour map.
 ERROR_MAX_M = 4.0
+ERROR_CMAP = 'viridis_r'
 COLORS = {'particles': 'k', 'truth': 'tab:orange', 'estimate': 'tab:blue',
           'means': 'tab:green', 'fix': 'tab:green'}
 
@@ -278,6 +281,7 @@ def plot_trajectories(path: str | Path, mesh: trimesh.Trimesh, floor_points: np.
     err = np.array([f.error_m for f in frames])
     fixed = np.flatnonzero(err <= fix_radius_m)
     truth = np.asarray(truth_path, dtype=np.float64).reshape(-1, 3)
+    norm = Normalize(0.0, ERROR_MAX_M)
     for j, z in enumerate(heights):
         ax = fig.add_subplot(1, len(heights), j + 1)
         draw_floorplan(ax, mesh, float(z), floor_points, grid_spacing_m, linewidth=0.8)
@@ -289,14 +293,15 @@ def plot_trajectories(path: str | Path, mesh: trimesh.Trimesh, floor_points: np.
         e = est.copy()
         e[~here] = np.nan
         ax.plot(e[:, 0], e[:, 1], color=COLORS['estimate'], linewidth=0.6, alpha=0.6, zorder=4)
-        sc = ax.scatter(est[here, 0], est[here, 1], c=err[here], cmap='viridis_r', vmin=0.0,
-                        vmax=ERROR_MAX_M, s=18, zorder=5, edgecolors='none', label='estimates')
+        if here.any():
+            ax.scatter(est[here, 0], est[here, 1], c=err[here], cmap=ERROR_CMAP, norm=norm,
+                       s=18, zorder=5, edgecolors='none', label='estimates')
         if len(fixed) and here[fixed[0]]:
             ax.scatter(*est[fixed[0], :2], s=160, facecolors='none', edgecolors=COLORS['fix'],
                        linewidths=2, zorder=6, label='first fix')
         ax.set_title(f'storey {j} (z = {z:.1f} m): estimate vs ground truth', fontsize=9)
         ax.legend(loc='upper right', fontsize=7, framealpha=0.8)
-        fig.colorbar(sc, ax=ax, label='error [m]', shrink=0.8)
+        fig.colorbar(ScalarMappable(norm, ERROR_CMAP), ax=ax, label='error [m]', shrink=0.8)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     return Path(path)

@@ -183,7 +183,10 @@ class DemoListener:
                 self.reported = k
                 update = self._update(k)
             if self.on_update is not None:
-                self.on_update(update)
+                try:
+                    self.on_update(update)
+                except Exception:  # a failing report must not stop the executor thread
+                    log.exception('on_update failed for update %d', k)
 
     def _update(self, k: int) -> NodeUpdate:
         stamp, pose, cov = self.poses[k - 1]
