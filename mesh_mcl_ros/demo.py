@@ -327,6 +327,8 @@ class TruthSource:
         self.decoys = np.asarray(decoys, dtype=np.float64).reshape(-1, 3)
         self.clock: Callable[[], Optional[float]] = lambda: None
         self.calls = 0
+        #: how the demo's summary names this source
+        self.description = 'ground-truth oracle, no model: a plumbing check'
 
     def bind(self, localizer: Any) -> None:
         """Read the stamp of the cloud in process from ``localizer.current_stamp``."""
@@ -592,11 +594,9 @@ def run_demo(opts: DemoOptions, cfg: Optional[Config] = None,
         log.info('bag %s: %d clouds, %.0f MB', bag.path, bag.n_clouds, bag.size_bytes / 1e6)
     source = model if model is not None else source_factory(scene, bag, source_rng)
     source_name = f'model {model_path}' if model is not None else \
-        f'{type(source).__name__} (no model)'
+        getattr(source, 'description', type(source).__name__)
     cfg.node.mesh_file = str(opts.mesh or opts.world or DEFAULT_WORLD)
     cfg.node.model_file = str(model_path or '')
-
-    records: list[UpdateRecord] = []
 
     def on_update(update: NodeUpdate) -> None:
         rec = make_record(update, gt_stamps, gt_poses, bag.start_ns)

@@ -69,7 +69,7 @@ def test_quick_demo_through_the_node_with_the_oracle(tmp_path):
     # stdout: one line per update, then the summary
     lines = stdout.getvalue().splitlines()
     assert sum(line.startswith('update ') for line in lines) == s['updates']
-    assert any(line.startswith('summary (TruthSource') for line in lines)
+    assert any(line.startswith('summary (ground-truth oracle') for line in lines)
     # files
     rows = list(csv.DictReader((tmp_path / 'updates.csv').open()))
     assert len(rows) == s['updates']
