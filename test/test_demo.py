@@ -16,6 +16,7 @@ import json
 import numpy as np
 from PIL import Image
 import pytest
+import yaml
 
 from mesh_mcl_ros import cli, demo
 from mesh_mcl_ros.errors import InputError, ModelFileError
@@ -26,6 +27,8 @@ PICTURES = ('particles.gif', 'particles_strip.png', 'trajectory.png', 'error_bet
 #: Smallest plausible sizes of the pictures, bytes (a blank figure is far smaller).
 MIN_PNG_BYTES = 20_000
 MIN_GIF_BYTES = 20_000
+#: Walk of the oracle test, s (shorter than --quick: the oracle needs no time to converge).
+ORACLE_WALK_S = 15.0
 
 
 def _check_pictures(out) -> None:
@@ -43,10 +46,10 @@ def _check_pictures(out) -> None:
 
 def test_quick_demo_through_the_node_with_the_oracle(tmp_path):
     stdout = io.StringIO()
-    opts = demo.DemoOptions(quick=True, out=tmp_path, oracle=True)
+    walk_s = ORACLE_WALK_S
+    opts = demo.DemoOptions(quick=True, out=tmp_path, oracle=True, duration_s=walk_s)
     result = demo.run_demo(opts, stdout=stdout)
     s = result.summary
-    walk_s = demo.QUICK_DURATION_S
     # ~1 Hz updates (node.max_update_rate_hz) over the walk, all seen by the listener
     assert 0.8 * walk_s <= s['updates'] <= walk_s + 2 and s['listener_missed'] == 0
     assert s['node']['updates'] == s['updates']
@@ -92,6 +95,51 @@ def test_quick_demo_with_the_shipped_model_converges(tmp_path, capsys):
     out = capsys.readouterr().out
     assert 'time to first fix' in out
     _check_pictures(tmp_path)
+
+
+def _tiny_model(path, fingerprint: str):
+    """An untrained tiny exported decoder for ``fingerprint`` (scripting takes seconds);
+    its config asks for 256-point preprocessing."""
+    import torch
+
+    from mesh_mcl_ros.config import Config
+    from mesh_mcl_ros.model import build_model
+    from mesh_mcl_ros.model.export import build_metadata, export_model
+    from test_model import tiny_model_config
+
+    cfg = Config()
+    cfg.model = tiny_model_config()
+    cfg.preprocess.num_points = cfg.model.num_points
+    torch.manual_seed(0)
+    net = build_model(cfg.model).eval()
+    net.set_normalization(torch.tensor([9.0, 7.0, 2.0]), 8.0)
+    meta = build_metadata(cfg, fingerprint, 1000.0, net.center.tolist(), float(net.scale), {})
+    return export_model(net, path, meta)
+
+
+def test_demo_runs_a_model_file_through_the_node(tmp_path):
+    from mesh_mcl_ros.mesh import MeshMap
+    from mesh_mcl_ros.worlds import build_world
+
+    world = build_world(demo.DEFAULT_WORLD, demo.WORLD_SEED)
+    fingerprint = MeshMap.from_trimesh(world).fingerprint
+    model = _tiny_model(tmp_path / 'tiny.pt', fingerprint)
+    out = tmp_path / 'run'
+    stdout = io.StringIO()
+    result = demo.run_demo(demo.DemoOptions(model=str(model), out=out, duration_s=6.0,
+                                            quick=True), stdout=stdout)
+    s = result.summary
+    assert s['source'] == f'model {model}' and s['updates'] >= 5
+    # the model's preprocessing reached the node, its 3 hypotheses came through the topics
+    assert yaml.safe_load((out / 'config.yaml').read_text())['preprocess']['num_points'] == 256
+    assert all(r.means is not None and len(r.means) == 3 for r in result.records)
+    assert all(0.0 < r.beta < 1.0 for r in result.records)
+    _check_pictures(out)
+    # a model of another mesh is refused before anything is simulated
+    other = _tiny_model(tmp_path / 'other.pt', 'cd' * 32)
+    with pytest.raises(ModelFileError, match='trained for mesh'):
+        demo.run_demo(demo.DemoOptions(model=str(other), out=tmp_path / 'x', quick=True))
+    assert not (tmp_path / 'x' / demo.BAG_NAME).exists()
 
 
 def test_a_missing_model_names_the_training_command(tmp_path, monkeypatch):
