@@ -17,10 +17,11 @@ Before the replay the listener calls the node's ``reinitialize_global_localizati
 publishes in reply: the global initialisation, the first frame of the demo's animation.
 
 The localizer and the listener each have a ``SingleThreadedExecutor`` spinning in its own
-background thread (rclpy's ``MultiThreadedExecutor`` delivered the 50 Hz odometry late and
-out of order on these 2 loaded cores: 319 of 500 samples, and clouds then dropped for lack of
-odometry), the replay runs in the calling thread, the node's worker thread runs the filter.
-Every wait is bounded; the context is shut down on every exit path.
+background thread (with rclpy's ``MultiThreadedExecutor`` the 50 Hz odometry reached the node
+up to 2.5 s late on 2 loaded cores, and 12 of 51 clouds were dropped for lack of odometry;
+with one executor per node the lag stayed under 0.2 s and none was), the replay runs in the
+calling thread, the node's worker thread runs the filter. Every wait is bounded; the context
+is shut down on every exit path.
 """
 
 from __future__ import annotations
