@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 import traceback
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
@@ -43,10 +43,12 @@ from visualization_msgs.msg import MarkerArray
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import MeshMclError
-from mesh_mcl_ros.localizer import CoreFactory, Localizer, Update, validate_config
 from mesh_mcl_ros.ros import conversions, qos
 from mesh_mcl_ros.ros.parameters import declare_config
 from mesh_mcl_ros.ros.pointcloud2 import read_xyz
+
+if TYPE_CHECKING:  # imported in LocalizerNode.__init__ (see there)
+    from mesh_mcl_ros.localizer import Localizer, Update
 
 NODE_NAME = 'mesh_mcl_localizer'
 #: Throttle period of repeated warnings about bad input, seconds.
@@ -58,7 +60,7 @@ WORKER_JOIN_S = 10.0
 DIAGNOSTIC_NAME = 'mesh_mcl_localizer: localization'
 
 #: A core factory: ``(config, logger) -> Localizer`` (:class:`CoreFactory` by default).
-Core = Callable[[Config, Any], Localizer]
+Core = Callable[[Config, Any], 'Localizer']
 
 
 @dataclass
@@ -80,6 +82,11 @@ class LocalizerNode(Node):
 
     def __init__(self, core: Optional[Core] = None, *, node_name: str = NODE_NAME,
                  **node_kwargs: Any) -> None:
+        # The core pulls in open3d and trimesh; importing it here, after rclpy.init, keeps
+        # Ctrl-C during start-up working (trimesh's optional imports swallow
+        # KeyboardInterrupt; rclpy's own handler then still shuts the context down).
+        from mesh_mcl_ros.localizer import CoreFactory, validate_config
+
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self)
         validate_config(self.config)
@@ -308,6 +315,10 @@ def main(args: Optional[list[str]] = None) -> int:
     except MeshMclError as exc:
         rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
         code = 1
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C during start-up: rclpy has shut the context down under the constructor
     finally:
         if node is not None:
             node.destroy_node()
