@@ -332,6 +332,7 @@ def plot_error_beta(path: str | Path, frames: Sequence[Frame], fix_radius_m: flo
     axes[2].step(t, clusters, where='post', color='tab:gray')
     axes[2].set_ylabel('DBSCAN clusters')
     axes[2].yaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[2].set_ylim(-0.3, max(int(clusters.max()) if len(clusters) else 0, 1) + 0.5)
     axes[2].set_xlabel('time since the bag start [s]')
     dt = np.median(np.diff(t)) if len(t) > 1 else 1.0
     for ax in axes:
