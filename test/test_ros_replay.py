@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
+import time
 
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
@@ -106,3 +111,23 @@ def test_replay_main_and_bad_arguments(tmp_path, rng, monkeypatch):
     assert main(['replay', str(tmp_path / 'missing.bag')]) == 1
     with pytest.raises(BagError, match='/old:=/new'):
         parse_remap(['/points=/p'])
+
+
+def test_replay_executable_stops_cleanly_on_ctrl_c(tmp_path, rng):
+    path = tmp_path / 'c'
+    write_sample_bag(path, 'mcap', rng)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID))
+    proc = subprocess.Popen([sys.executable, '-m', 'mesh_mcl_ros.ros.replay', str(path),
+                             '--rate', '0.001', '--clock'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None                  # still playing (a 1000x slow-down)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10.0) == 0
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5.0)
