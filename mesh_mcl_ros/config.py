@@ -178,7 +178,8 @@ class TrainConfig:
     precision: str = 'auto'
     #: Gradient-norm clip (0 disables).
     grad_clip: float = 1.0
-    #: Intra-op threads of the training process (0: torch's default).
+    #: Intra-op threads of the training process (0: one per CPU core not used by a data
+    #: worker).
     torch_threads: int = 0
     #: Write a checkpoint every this many epochs (the last epoch always).
     checkpoint_every: int = 1

@@ -82,6 +82,16 @@ class TrainStep(nn.Module):
         return self.net.loss_grouped(points, fps, ball, gt, self.volume_m3).mean()
 
 
+def training_threads(requested: int, num_workers: int) -> int:
+    """Intra-op threads of the training process: ``requested`` if > 0, else one core per
+    core not taken by a data worker (on a 2-core machine with one worker: 1). OpenMP threads
+    that share a core with a busy worker stall each other at every barrier (measured: a
+    training step 3-10x slower)."""
+    if requested > 0:
+        return int(requested)
+    return max(1, (os.cpu_count() or 1) - int(num_workers))
+
+
 def normalization_of(bounds: np.ndarray) -> tuple[np.ndarray, float]:
     """``(center (3,), scale)`` metres of the map-frame box ``bounds (2, 3)``: the box centre
     and half its largest side (``mesh_mcl_ros.model.network``)."""
@@ -202,16 +212,34 @@ class Trainer:
         """Train ``train.epochs`` epochs (from the checkpoint's epoch on ``--resume``), then
         export ``model.pt``."""
         threads = torch.get_num_threads()
-        if self.cfg.train.torch_threads > 0:
-            torch.set_num_threads(self.cfg.train.torch_threads)
         try:
             return self._run()
         finally:
             torch.set_num_threads(threads)
 
-    def _run(self) -> TrainResult:
+    def setup(self) -> None:
+        """Threads, process group, scene, network, optimizer (what :meth:`run` does first;
+        :meth:`run` restores the thread count at the end)."""
+        torch.set_num_threads(training_threads(self.cfg.train.torch_threads,
+                                               self.cfg.train.num_workers))
         self._setup_distributed()
         self._build()
+
+    def make_loader(self) -> DataLoader:
+        """The DataLoader of training batches from ``self.start_epoch`` on (spawned workers)."""
+        tc = self.cfg.train
+        dataset = SimulatedScans(self.source, self.cfg, start_epoch=self.start_epoch,
+                                 rank=self.rank)
+        if tc.num_workers == 0:
+            dataset._scene = self.scene  # the main process already built it
+        return DataLoader(
+            dataset, batch_size=None, num_workers=tc.num_workers,
+            multiprocessing_context='spawn' if tc.num_workers > 0 else None,
+            generator=torch.Generator().manual_seed(tc.seed),
+            pin_memory=self.device.type == 'cuda')
+
+    def _run(self) -> TrainResult:
+        self.setup()
         lead = self.rank == 0
         if lead:
             self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -220,16 +248,7 @@ class Trainer:
             self._load_checkpoint()
         tc = self.cfg.train
         val = validation_batches(self.scene, self.cfg) if lead and tc.val_size > 0 else []
-        dataset = SimulatedScans(self.source, self.cfg, start_epoch=self.start_epoch,
-                                 rank=self.rank)
-        if tc.num_workers == 0:
-            dataset._scene = self.scene  # the main process already built it
-        loader = DataLoader(
-            dataset, batch_size=None, num_workers=tc.num_workers,
-            multiprocessing_context='spawn' if tc.num_workers > 0 else None,
-            generator=torch.Generator().manual_seed(tc.seed),
-            pin_memory=self.device.type == 'cuda')
-        batches = iter(loader)
+        batches = iter(self.make_loader())
         try:
             for epoch in range(self.start_epoch, tc.epochs):
                 t0 = time.perf_counter()

@@ -24,9 +24,26 @@ from typing import List, Optional, Tuple
 
 import torch
 from torch import nn
+import torch.nn.functional as F
 
 from mesh_mcl_ros.config import ModelConfig
 from mesh_mcl_ros.model.grouping import gather_points, group_torch
+
+
+def _max_pool(x: torch.Tensor, dim: int, training: bool) -> torch.Tensor:
+    """Max over ``dim`` of a channel-last tensor, the pooling of every set abstraction.
+
+    Inference uses ``amax`` (the fastest forward). Training pools ``(B, S, k, C)`` groups with
+    ``max_pool2d`` on the ``(B, C, S, k)`` channels-last view of the same memory, whose
+    vectorised forward + backward is 3-4x faster on CPU than ``max(dim)`` / ``amax`` (those
+    backwards compare or scatter over the whole input); smaller tensors use ``max(dim)``.
+    """
+    if not training:
+        return torch.amax(x, dim=dim)
+    if x.dim() == 4 and dim == 2:
+        pooled = F.max_pool2d(x.permute(0, 3, 1, 2), kernel_size=(1, x.shape[2]))
+        return pooled.permute(0, 2, 3, 1).squeeze(2)
+    return torch.max(x, dim=dim)[0]
 
 
 class ChannelBatchNorm(nn.Module):
@@ -87,8 +104,7 @@ class SetAbstraction(nn.Module):
         if feat_proj is not None and features is not None:
             h = h + gather_points(feat_proj(features), ball_idx)
         h = torch.relu(self.norm0(h))
-        h = self.mlp(h)
-        return centroids, torch.amax(h, dim=2)
+        return centroids, _max_pool(self.mlp(h), 2, self.training)
 
 
 class PointNet2Encoder(nn.Module):
@@ -123,7 +139,7 @@ class PointNet2Encoder(nn.Module):
             xyz, features = sa(xyz, features, fps_idx[i], ball_idx[i])
         assert features is not None
         h = torch.cat([xyz / self.global_xyz_scale, features], dim=-1)
-        return torch.amax(self.global_mlp(h), dim=1)
+        return _max_pool(self.global_mlp(h), 1, self.training)
 
     def group(self, points: torch.Tensor) -> Tuple[List[torch.Tensor], List[torch.Tensor]]:
         """Pure-torch grouping indices of a ``(B, N, 3)`` batch."""
