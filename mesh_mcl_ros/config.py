@@ -318,6 +318,11 @@ class NodeConfig:
     odom_tolerance_s: float = 0.2
     #: Odometry history kept for interpolation at cloud stamps, seconds.
     odom_buffer_s: float = 10.0
+    #: The elapsed time given to the motion model is capped at this, seconds: after a long
+    #: stand-still (nomotion_update_rate_hz = 0) or a jump forward in time the time-driven
+    #: noise would scatter the particles far outside the building; odometry still carries
+    #: the whole motion. Paper: silent (its steps are ~1 s apart).
+    max_predict_dt_s: float = 10.0
     #: A stamp this much older than the newest one seen is a time jump (bag loop, simulator
     #: reset): the localizer warns, resets and re-initialises globally; a smaller step back
     #: drops the cloud as stale, seconds.
