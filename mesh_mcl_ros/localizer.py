@@ -16,7 +16,8 @@ One update (:meth:`Localizer.process`), gated like nav2_amcl:
    drop), or if the base moved less than ``update_min_d`` / ``update_min_a`` and the last
    update is less than ``1 / nomotion_update_rate_hz`` ago;
 4. preprocess (range cut, downsample), run the observation source -> MoG, then
-   predict (odometry delta since the last update) -> weigh -> resample -> inject -> estimate.
+   predict (odometry delta since the last update, elapsed time capped at
+   ``node.max_predict_dt_s``) -> weigh -> resample -> inject -> estimate.
 
 Threading: :meth:`add_odometry` may be called from another thread than the rest (the node's
 odometry callback); everything else must be called from one thread.
@@ -180,6 +181,7 @@ def validate_config(cfg: Config) -> None:
          'must be >= 0 (0: no updates without motion)'),
         ('node.odom_tolerance_s', node.odom_tolerance_s >= 0, 'must be >= 0 seconds'),
         ('node.odom_buffer_s', node.odom_buffer_s > 0, 'must be > 0 seconds'),
+        ('node.max_predict_dt_s', node.max_predict_dt_s > 0, 'must be > 0 seconds'),
         ('node.time_jump_threshold_s', node.time_jump_threshold_s > 0, 'must be > 0 seconds'),
         ('node.diagnostics_period_s', node.diagnostics_period_s > 0, 'must be > 0 seconds'),
         ('node.points_qos_depth', node.points_qos_depth >= 1, 'must be >= 1'),
@@ -384,7 +386,8 @@ class Localizer:
             # LiDAR motion: T_ls^-1 * (T_ob0^-1 T_ob1) * T_ls with T_ls the extrinsic.
             s0 = geometry.compose(self._last_odom, self.extrinsic)
             s1 = geometry.compose(odom, self.extrinsic)
-            f.predict(geometry.relative(s0, s1), stamp - self._last_stamp)
+            dt = min(stamp - self._last_stamp, self.config.node.max_predict_dt_s)
+            f.predict(geometry.relative(s0, s1), dt)
         f.update(mog)
         n_eff = float(f.n_eff)
         f.resample()

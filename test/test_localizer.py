@@ -272,3 +272,18 @@ def test_rate_limited_tells_gated_from_due(rng):
     assert loc.rate_limited(stamps[0] + 0.5) and not loc.rate_limited(stamps[0] + 1.1)
     loc.request_nomotion_update()
     assert not loc.rate_limited(stamps[0] + 0.5)
+
+
+def test_long_gap_does_not_scatter_the_particles(rng):
+    """Standing still for 10 minutes between updates (nav2 mode): the time-driven motion
+    noise is capped (node.max_predict_dt_s), so the filter keeps its pose."""
+    stamps, base = walk(20.0)
+    loc, src = make(small_config(max_update_rate_hz=2.0, nomotion_update_rate_hz=0.0),
+                    stamps, base)
+    feed(loc, stamps, base, rng, stop=600)
+    later = stamps + 600.0
+    src.stamps = np.concatenate([stamps[:600], later[600:]])
+    ups = feed(loc, later, base, rng, start=600, stop=610)
+    assert len(ups) == 1
+    assert np.std(loc.particle_poses()[:, 0]) < 2.0
+    assert np.linalg.norm(ups[0][1].pose[:3] - base[ups[0][0], :3]) < 1.0
