@@ -46,6 +46,8 @@ DROP_DURATION_QUICK_S = 8.0
 CLOUD_HZ = 10.0
 ODOM_PER_CLOUD = 5
 MEMORY_CLOUDS = (1_000, 10_000)
+#: Message stamp (s) where the 10 Hz run starts (after the latency run's stamps).
+DROP_START_S = 10_000.0
 #: Every wait of the benchmark is bounded by this, seconds.
 WAIT_S = 10.0
 #: Domain id of the benchmark's private DDS domain (per process: no cross-talk).
@@ -192,7 +194,7 @@ def _dropped(rig: _Rig, clouds: list, duration_s: float) -> dict:
     n_odom = int(duration_s * CLOUD_HZ * ODOM_PER_CLOUD)
     start = time.monotonic()
     sent = 0
-    base_ns = 10_000 * 1_000_000_000
+    base_ns = int(DROP_START_S * 1e9)
     for i in range(n_odom):
         due = start + i * period
         while time.monotonic() < due:
@@ -219,10 +221,10 @@ def _dropped(rig: _Rig, clouds: list, duration_s: float) -> dict:
     }
 
 
-def _memory(rig: _Rig, clouds: list) -> dict:
+def _memory(rig: _Rig, clouds: list, start_s: float) -> dict:
     loc = rig.node.localizer
     rss = {}
-    base_ns = 100_000 * 1_000_000_000
+    base_ns = int(start_s * 1e9)
     for k in range(MEMORY_CLOUDS[-1]):
         t_ns = base_ns + k * 100_000_000
         rig.odom(t_ns, 0.01 * k)
@@ -263,10 +265,10 @@ def run(quick: bool) -> dict:
         out['node_latency_samples'] = len(e2e)
         rig = _Rig(ctx, source, sampler, {})
         try:
-            out.update(_dropped(rig, clouds, DROP_DURATION_QUICK_S if quick
-                                else DROP_DURATION_S))
-            if not quick:
-                out.update(_memory(rig, clouds))
+            duration = DROP_DURATION_QUICK_S if quick else DROP_DURATION_S
+            out.update(_dropped(rig, clouds, duration))
+            if not quick:  # stamps go on where the 10 Hz run stopped
+                out.update(_memory(rig, clouds, DROP_START_S + duration + 1.0))
         finally:
             rig.close()
     finally:
