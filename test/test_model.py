@@ -144,16 +144,20 @@ def test_default_decoder_size_and_output_shapes():
     rng = np.random.default_rng(0)
     pts = (rng.random((2, cfg.num_points, 3)) * 8 - 4).astype(np.float32)
     fps, ball = grouping.group_batch(pts, cfg.sa_npoints, cfg.sa_radii, cfg.sa_nsamples)
-    with torch.no_grad():
-        means, sigmas, weights, beta = net.forward_grouped(
-            torch.from_numpy(pts), [torch.from_numpy(f) for f in fps],
+    args = (torch.from_numpy(pts), [torch.from_numpy(f) for f in fps],
             [torch.from_numpy(b) for b in ball])
+    with torch.no_grad():
+        means, sigmas, weights, beta = net.forward_grouped(*args)
+        mu, sigma, log_w, beta_logit = net.decoder(net.embed_grouped(*args))
     assert means.shape == (2, 5, 3) and sigmas.shape == (2, 5, 2) and weights.shape == (2, 5)
     assert beta.shape == (2,) and ((beta > 0) & (beta < 1)).all()
     assert (sigmas >= cfg.sigma_min_m).all()
     torch.testing.assert_close(weights.sum(-1), torch.ones(2))
-    # The untrained means sit near the normalisation centre (metres, map frame).
-    assert (means - torch.tensor([5.0, 3.0, 1.0])).abs().max() < 10.0
+    # Normalised head outputs -> metres in the map frame: centre + scale * mu.
+    torch.testing.assert_close(means, torch.tensor([5.0, 3.0, 1.0]) + 10.0 * mu)
+    torch.testing.assert_close(sigmas, 10.0 * sigma + cfg.sigma_min_m)
+    torch.testing.assert_close(weights, log_w.exp())
+    torch.testing.assert_close(beta, torch.sigmoid(beta_logit))
 
 
 def test_diffusion_head_shapes_and_schedule():

@@ -15,7 +15,10 @@ Entry points (both TorchScript-compiled by the export):
 
 * ``forward(points)`` computes the grouping indices in pure torch (the file works alone);
 * ``forward_grouped(points, fps_idx, ball_idx)`` takes indices from
-  :mod:`mesh_mcl_ros.model.grouping` (data workers, :class:`ObservationModel`).
+  :mod:`mesh_mcl_ros.model.grouping` (data workers, :class:`ObservationModel`); it is
+  ``head_outputs(embed_grouped(points, fps_idx, ball_idx))``, and the two halves are exported
+  too, so that a caller can run the encoder under bf16 autocast and the small decoder /
+  sampler in float32 (TorchScript ignores a nested "autocast off" region).
 
 ``loss_grouped`` (eager only) is the per-sample training loss.
 """
@@ -58,6 +61,12 @@ class _Normalized(nn.Module):
             self.center.copy_(torch.as_tensor(center, dtype=torch.float32).reshape(3))
             self.scale.fill_(float(scale))
 
+    @torch.jit.export
+    def embed_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                      ball_idx: List[torch.Tensor]) -> torch.Tensor:
+        """PointNet++ embedding ``(B, E)`` with precomputed grouping indices."""
+        return self.encoder.forward_grouped(points, fps_idx, ball_idx)
+
     def to_normalized(self, r: torch.Tensor) -> torch.Tensor:
         """Map-frame positions ``(..., 3)`` metres -> normalised coordinates."""
         return (r - self.center) / self.scale
@@ -84,11 +93,15 @@ class DecoderNetwork(_Normalized):
         return means, sigmas, log_w, beta_logit
 
     @torch.jit.export
+    def head_outputs(self, embedding: torch.Tensor) -> Outputs:
+        """MoG in metres from the encoder's embedding ``(B, E)``."""
+        means, sigmas, log_w, beta_logit = self._params(embedding)
+        return means, sigmas, torch.exp(log_w), torch.sigmoid(beta_logit)
+
+    @torch.jit.export
     def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
                         ball_idx: List[torch.Tensor]) -> Outputs:
-        means, sigmas, log_w, beta_logit = self._params(
-            self.encoder.forward_grouped(points, fps_idx, ball_idx))
-        return means, sigmas, torch.exp(log_w), torch.sigmoid(beta_logit)
+        return self.head_outputs(self.embed_grouped(points, fps_idx, ball_idx))
 
     def forward(self, points: torch.Tensor) -> Outputs:
         fps_idx, ball_idx = self.encoder.group(points)
@@ -116,12 +129,16 @@ class DiffusionNetwork(_Normalized):
         self.sigma_m = float(cfg.diffusion_sigma_m)
 
     @torch.jit.export
-    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
-                        ball_idx: List[torch.Tensor]) -> Outputs:
-        emb = self.encoder.forward_grouped(points, fps_idx, ball_idx)
-        means = self.to_metres(self.head.sample(emb))
+    def head_outputs(self, embedding: torch.Tensor) -> Outputs:
+        """Uniform MoG around the DDPM samples (metres) from the embedding ``(B, E)``."""
+        means = self.to_metres(self.head.sample(embedding))
         sigmas, weights, beta = uniform_mog_params(means, self.sigma_m)
         return means, sigmas, weights, beta
+
+    @torch.jit.export
+    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                        ball_idx: List[torch.Tensor]) -> Outputs:
+        return self.head_outputs(self.embed_grouped(points, fps_idx, ball_idx))
 
     def forward(self, points: torch.Tensor) -> Outputs:
         fps_idx, ball_idx = self.encoder.group(points)

@@ -36,6 +36,11 @@ from mesh_mcl_ros.model.precision import autocast, resolve_precision
 
 #: Scans per forward call in :meth:`ObservationModel.predict_batch`.
 PREDICT_CHUNK = 16
+#: Forward passes run by :meth:`ObservationModel.warm_up` (TorchScript profiles the first
+#: calls and oneDNN builds its kernels: the first two calls take up to 1-3 s on a CPU).
+WARMUP_CALLS = 2
+#: Radius of the synthetic spherical scan used for the warm-up, metres.
+WARMUP_RADIUS_M = 5.0
 
 
 class ObservationModel:
@@ -71,13 +76,15 @@ class ObservationModel:
     @classmethod
     def load(cls, path: str | Path, mesh_fingerprint: str | None = None,
              precision: str | None = None, device: str | torch.device = 'cpu',
-             seed: int = 0) -> ObservationModel:
+             seed: int = 0, warmup: bool = True) -> ObservationModel:
         """Load an exported model file.
 
         Args:
             path: the ``.pt`` file.
             mesh_fingerprint: the fingerprint of the mesh in use (``MeshMap.fingerprint``);
                 when given, a model trained on another mesh is refused.
+            precision, device, seed: see the class.
+            warmup: run :meth:`warm_up` so that the first real call is fast.
 
         Raises:
             ModelFileError: not such a model file, or trained for another mesh.
@@ -89,7 +96,20 @@ class ObservationModel:
                 f'{path} was trained for mesh {trained[:16]}..., but the mesh in use is '
                 f'{mesh_fingerprint[:16]}...; train a model on this mesh ("mesh-mcl train '
                 '--mesh ...") or load the mesh the model was trained on')
-        return cls(module, meta, precision=precision, device=device, seed=seed)
+        model = cls(module, meta, precision=precision, device=device, seed=seed)
+        if warmup:
+            model.warm_up()
+        return model
+
+    def warm_up(self) -> None:
+        """Run :data:`WARMUP_CALLS` forward passes on a synthetic spherical scan (leaves the
+        resampling RNG and the diffusion seeds untouched)."""
+        n = self.config.model.num_points
+        d = np.random.default_rng(0).normal(size=(n, 3))
+        cloud = (WARMUP_RADIUS_M * d / np.linalg.norm(d, axis=1, keepdims=True))
+        for _ in range(WARMUP_CALLS):
+            self._forward(cloud.astype(np.float32)[None])
+        self._calls = 0
 
     # ------------------------------------------------------------------ metadata
     @property
@@ -175,10 +195,13 @@ class ObservationModel:
         # The diffusion sampler draws torch noise: a private, seeded stream per call keeps
         # results reproducible without touching the caller's global RNG.
         with torch.random.fork_rng(devices=[], enabled=self.head == 'diffusion'), \
-                torch.inference_mode(), autocast(self.precision, self.device):
+                torch.inference_mode():
             if self.head == 'diffusion':
                 torch.manual_seed(self._seed * 1_000_003 + self._calls)
-            means, sigmas, weights, beta = self.module.forward_grouped(pts, fps, ball)
+            with autocast(self.precision, self.device):
+                emb = self.module.embed_grouped(pts, fps, ball)
+            # The decoder / sampler is small: float32 is faster than autocast's casts.
+            means, sigmas, weights, beta = self.module.head_outputs(emb.float())
         means, sigmas, weights, beta = (t.float().cpu().numpy()
                                         for t in (means, sigmas, weights, beta))
         return [MoG(means[b], sigmas[b], weights[b], float(np.clip(beta[b], 0.0, 1.0)))

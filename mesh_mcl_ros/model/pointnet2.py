@@ -74,7 +74,7 @@ class SharedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for linear, norm in zip(self.linears, self.norms):
-            x = torch.relu(norm(linear(x)))
+            x = torch.relu_(norm(linear(x)))
         return x
 
 
@@ -103,7 +103,7 @@ class SetAbstraction(nn.Module):
         feat_proj = self.feat_proj
         if feat_proj is not None and features is not None:
             h = h + gather_points(feat_proj(features), ball_idx)
-        h = torch.relu(self.norm0(h))
+        h = torch.relu_(self.norm0(h))
         return centroids, _max_pool(self.mlp(h), 2, self.training)
 
 
