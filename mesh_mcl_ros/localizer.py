@@ -240,6 +240,7 @@ class Localizer:
         self.log = log if log is not None else logging.getLogger(__name__)
         self.extrinsic = np.asarray(config.node.lidar_extrinsic, dtype=np.float64)
         self.extrinsic[3:] /= np.linalg.norm(self.extrinsic[3:])
+        self._identity_extrinsic = bool(np.allclose(self.extrinsic, geometry.IDENTITY))
         self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng)
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
         self.counters = Counters()
@@ -342,8 +343,10 @@ class Localizer:
     # ------------------------------------------------------------------ outputs
     def particle_poses(self) -> np.ndarray:
         """The particles as base poses in the map frame, ``(N, 7)``."""
-        return geometry.compose(np.array(self.filter.particles, dtype=np.float64),
-                                geometry.inverse(self.extrinsic))
+        particles = np.array(self.filter.particles, dtype=np.float64)
+        if self._identity_extrinsic:
+            return particles
+        return geometry.compose(particles, geometry.inverse(self.extrinsic))
 
     def rate_limited(self, stamp: float) -> bool:
         """True when a cloud at ``stamp`` (s) would be skipped by ``max_update_rate_hz`` now,

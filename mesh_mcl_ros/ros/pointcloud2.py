@@ -129,6 +129,49 @@ def _buffer(msg: Any) -> np.ndarray:
             raise PointCloudError(f'PointCloud2 data is not a byte buffer ({exc})') from None
 
 
+def _point_bytes(msg: Any, height: int, width: int, point_step: int,
+                 row_step: int) -> np.ndarray:
+    """The ``height * width * point_step`` bytes of the points (row padding removed)."""
+    data = _buffer(msg)
+    need = row_step * (height - 1) + width * point_step
+    if data.size < need:
+        raise PointCloudError(
+            f'PointCloud2 data has {data.size} bytes, {height} x {width} points at '
+            f'point_step {point_step} / row_step {row_step} need {need}')
+    if row_step == width * point_step:
+        return data[:height * width * point_step]
+    idx = np.arange(height)[:, None] * row_step + np.arange(width * point_step)[None, :]
+    return data[idx.reshape(-1)]
+
+
+def _layout(msg: Any, wanted: tuple[str, ...] | None,
+            point_step: int) -> list[tuple[str, FieldSpec, np.dtype]]:
+    """Checked ``(name, spec, dtype)`` of the wanted fields (default: all)."""
+    by_name = {s.name: s for s in _specs(msg)}
+    wanted = tuple(wanted) if wanted is not None else tuple(by_name)
+    missing = [n for n in wanted if n not in by_name]
+    if missing:
+        raise PointCloudError(
+            f'PointCloud2 has no field(s) {missing} (it has {sorted(by_name)})')
+    out = []
+    for name in wanted:
+        spec = by_name[name]
+        if not 0 < spec.count <= MAX_FIELD_COUNT:
+            raise PointCloudError(f'field "{name}" has count {spec.count}')
+        dt = _field_dtype(spec, bool(msg.is_bigendian))
+        if spec.offset < 0 or spec.offset + dt.itemsize > point_step:
+            raise PointCloudError(
+                f'field "{name}" (offset {spec.offset}, {dt.itemsize} bytes) does not fit '
+                f'in point_step {point_step}')
+        out.append((name, spec, dt))
+    return out
+
+
+def _column(raw: np.ndarray, n: int, offset: int, dt: np.dtype, step: int) -> np.ndarray:
+    """A strided view of one field of ``n`` points (no copy)."""
+    return np.ndarray((n,), dtype=dt, buffer=raw, offset=offset, strides=(step,))
+
+
 def read_points(msg: Any, fields: tuple[str, ...] | None = None) -> np.ndarray:
     """All points of a PointCloud2 as a structured array ``(height * width,)``.
 
@@ -141,47 +184,17 @@ def read_points(msg: Any, fields: tuple[str, ...] | None = None) -> np.ndarray:
         concatenated (organised clouds are flattened row-major); no filtering.
     """
     height, width, point_step, row_step = _geometry(msg)
-    specs = _specs(msg)
-    by_name = {s.name: s for s in specs}
-    wanted = tuple(fields) if fields is not None else tuple(by_name)
-    missing = [n for n in wanted if n not in by_name]
-    if missing:
-        raise PointCloudError(
-            f'PointCloud2 has no field(s) {missing} (it has {sorted(by_name)})')
-    bigendian = bool(msg.is_bigendian)
-    names, formats, offsets = [], [], []
-    for name in wanted:
-        spec = by_name[name]
-        if not 0 < spec.count <= MAX_FIELD_COUNT:
-            raise PointCloudError(f'field "{name}" has count {spec.count}')
-        dt = _field_dtype(spec, bigendian)
-        if spec.offset < 0 or spec.offset + dt.itemsize > point_step:
-            raise PointCloudError(
-                f'field "{name}" (offset {spec.offset}, {dt.itemsize} bytes) does not fit '
-                f'in point_step {point_step}')
-        names.append(name)
-        formats.append(dt)
-        offsets.append(spec.offset)
-    data = _buffer(msg)
-    need = row_step * (height - 1) + width * point_step
-    if data.size < need:
-        raise PointCloudError(
-            f'PointCloud2 data has {data.size} bytes, {height} x {width} points at '
-            f'point_step {point_step} / row_step {row_step} need {need}')
-    dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
-                      'itemsize': point_step})
-    if row_step == width * point_step:
-        raw = data[:height * width * point_step]
-    else:  # rows padded: gather the used bytes of every row
-        idx = np.arange(height)[:, None] * row_step + np.arange(width * point_step)[None, :]
-        raw = data[idx.reshape(-1)]
-    records = np.frombuffer(np.ascontiguousarray(raw).tobytes(), dtype=dtype)
-    packed = np.dtype([(n, f.newbyteorder('=') if f.subdtype is None
-                        else np.dtype((f.subdtype[0].newbyteorder('='), f.shape)))
-                       for n, f in zip(names, formats)])
-    out = np.empty(records.shape, dtype=packed)
-    for n in names:
-        out[n] = records[n]
+    layout = _layout(msg, fields, point_step)
+    raw = np.ascontiguousarray(_point_bytes(msg, height, width, point_step, row_step))
+    n = height * width
+    native = [(name, dt.newbyteorder('=') if dt.subdtype is None
+               else np.dtype((dt.subdtype[0].newbyteorder('='), dt.shape)))
+              for name, _, dt in layout]
+    out = np.empty(n, dtype=np.dtype(native))
+    for name, spec, dt in layout:
+        one = np.dtype({'names': [name], 'formats': [dt], 'offsets': [spec.offset],
+                        'itemsize': point_step})
+        out[name] = np.ndarray((n,), dtype=one, buffer=raw)[name]
     return out
 
 
@@ -194,6 +207,7 @@ def read_xyz(msg: Any) -> np.ndarray:
     Raises:
         PointCloudError: malformed message, no x/y/z, or no finite point left.
     """
+    height, width, point_step, row_step = _geometry(msg)
     for name in ('x', 'y', 'z'):
         spec = next((s for s in _specs(msg) if s.name == name), None)
         if spec is None:
@@ -202,12 +216,16 @@ def read_xyz(msg: Any) -> np.ndarray:
             raise PointCloudError(
                 f'PointCloud2 field "{name}" has datatype {spec.datatype} count {spec.count}; '
                 f'x/y/z must be single float32 (7) or float64 (8)')
-    rec = read_points(msg, ('x', 'y', 'z'))
-    xyz = np.empty((rec.shape[0], 3), dtype=np.float64)
-    with np.errstate(all='ignore'):  # garbage bytes may hold signalling NaNs
-        xyz[:, 0], xyz[:, 1], xyz[:, 2] = rec['x'], rec['y'], rec['z']
-        pts = xyz.astype(np.float32)
-    pts = pts[np.isfinite(pts).all(axis=1)]
+    layout = _layout(msg, ('x', 'y', 'z'), point_step)
+    raw = _point_bytes(msg, height, width, point_step, row_step)
+    n = height * width
+    pts = np.empty((n, 3), dtype=np.float32)
+    with np.errstate(all='ignore'):  # garbage bytes may hold signalling NaNs / huge values
+        for i, (_, spec, dt) in enumerate(layout):
+            pts[:, i] = _column(raw, n, spec.offset, dt, point_step)
+    finite = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 2])
+    if not finite.all():
+        pts = pts[finite]
     if pts.shape[0] == 0:
         raise PointCloudError('PointCloud2 has no finite point (all NaN / Inf)')
     return pts
