@@ -183,6 +183,10 @@ class TrainConfig:
     torch_threads: int = 0
     #: Write a checkpoint every this many epochs (the last epoch always).
     checkpoint_every: int = 1
+    #: Confidence models train with the plain MoG NLL for at least this many steps and until
+    #: its running mean beats the uniform log V, then with the confidence NLL (paper: silent;
+    #: without it the gate closes before the MoG learns; 0 disables the warm-up).
+    confidence_warmup_steps: int = 512
 
 
 @dataclass

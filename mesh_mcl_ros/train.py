@@ -13,6 +13,16 @@ One :class:`Trainer` run writes into its output folder:
   Recall@2/1/0.5 m (MAP estimate, paper Sec. IV-D) on a fixed seeded validation set;
 * ``model.pt`` -- the TorchScript export at the end (``mesh_mcl_ros.model.export``).
 
+Confidence warm-up (paper: silent): a confidence model is trained with the plain MoG NLL
+(Eq. 2) for at least ``train.confidence_warmup_steps`` steps (0: no warm-up, Eq. 3 from the
+first step) and until the running mean of
+that NLL (EMA, :data:`WARMUP_EMA_DECAY`, averaged over DDP ranks) is below ``log V`` -- until
+the MoG explains the ground truth better than the uniform ``1 / V`` -- then with Eq. 3. An
+untrained, broad MoG explains it worse, so Eq. 3 from the start closes the gate (beta -> 0,
+loss = log V) within a few dozen steps, and a closed gate starves the MoG of gradient
+(observed on the apartment world: the loss sat at log V = 7.118). The switch state is part of
+the checkpoint.
+
 Precision: bf16 autocast on CPUs with AMX/AVX512-BF16 and on bf16-capable GPUs
 (``train.precision = auto``), fp32 otherwise. Distributed data parallel: start with
 ``torchrun --nproc_per_node N -m mesh_mcl_ros.cli train ...``; gloo on CPU, nccl on CUDA; every
@@ -57,6 +67,8 @@ CURVE_NAME = 'learning_curve.png'
 VAL_RADII_M = (2.0, 1.0, 0.5)
 #: Seed of the torch RNG used inside validation (diffusion sampling), kept apart from training.
 VAL_TORCH_SEED = 12345
+#: Decay of the running mean of the warm-up NLL (about the last 50 steps).
+WARMUP_EMA_DECAY = 0.98
 
 
 @dataclass
@@ -78,8 +90,9 @@ class TrainStep(nn.Module):
         self.volume_m3 = float(volume_m3)
 
     def forward(self, points: torch.Tensor, fps: list[torch.Tensor], ball: list[torch.Tensor],
-                gt: torch.Tensor) -> torch.Tensor:
-        return self.net.loss_grouped(points, fps, ball, gt, self.volume_m3).mean()
+                gt: torch.Tensor, use_confidence: bool = True) -> torch.Tensor:
+        return self.net.loss_grouped(points, fps, ball, gt, self.volume_m3,
+                                     use_confidence).mean()
 
 
 def training_threads(requested: int, num_workers: int) -> int:
@@ -115,15 +128,17 @@ class Trainer:
         source: the scene recipe (``data.BuildingSource`` for a real mesh).
         resume: continue from ``out_dir/checkpoint.pt``.
         progress: show a tqdm bar on stderr.
+        export: write ``model.pt`` at the end (``mesh-mcl export`` can do it later).
     """
 
     def __init__(self, cfg: Config, out_dir: str | Path, source: SceneSource,
-                 resume: bool = False, progress: bool = True) -> None:
+                 resume: bool = False, progress: bool = True, export: bool = True) -> None:
         self.cfg = cfg
         self.out_dir = Path(out_dir)
         self.source = source
         self.resume = resume
         self.progress = progress
+        self.do_export = export
         tc = cfg.train
         if tc.batch_size < 1 or tc.steps_per_epoch < 1 or tc.epochs < 0 or tc.lr <= 0:
             raise ConfigError('train needs batch_size >= 1, steps_per_epoch >= 1, epochs >= 0 '
@@ -160,6 +175,9 @@ class Trainer:
         self.precision = resolve_precision(cfg.train.precision, self.device)
         self.history: list[dict] = []
         self.start_epoch = 0
+        #: Eq. 3 in use (confidence models after the warm-up); running mean of the warm-up NLL.
+        self.confidence_on = cfg.train.confidence_warmup_steps <= 0
+        self.nll_ema: float | None = None
         log.info('model: %s head, %d parameters, precision %s, device %s',
                  cfg.model.head, count_parameters(self.net), self.precision, self.device)
 
@@ -176,6 +194,8 @@ class Trainer:
             'torch_rng': torch.get_rng_state(),
             'cuda_rng': torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
             'history': self.history,
+            'confidence_on': self.confidence_on,
+            'nll_ema': self.nll_ema if self.nll_ema is not None else float('nan'),
             'config': self.cfg.to_dict(),
             'mesh_fingerprint': self.scene.fingerprint,
             'volume_m3': self.scene.volume_m3,
@@ -204,6 +224,9 @@ class Trainer:
         if torch.cuda.is_available() and state['cuda_rng']:
             torch.cuda.set_rng_state_all(state['cuda_rng'])
         self.history = list(state['history'])
+        self.confidence_on = bool(state.get('confidence_on', False))
+        ema = float(state.get('nll_ema', float('nan')))
+        self.nll_ema = None if math.isnan(ema) else ema
         self.start_epoch = int(state['epoch'])
         log.info('resumed from %s at epoch %d', self._checkpoint_path(), self.start_epoch)
 
@@ -254,7 +277,8 @@ class Trainer:
                 t0 = time.perf_counter()
                 loss = self._train_epoch(epoch, batches)
                 seconds = time.perf_counter() - t0
-                row = {'epoch': epoch + 1, 'train_loss': loss, 'seconds': seconds,
+                row = {'epoch': epoch + 1, 'train_loss': loss,
+                       'confidence_loss': int(self.confidence_on), 'seconds': seconds,
                        'samples_per_s': tc.steps_per_epoch * tc.batch_size * self.world
                        / seconds}
                 if lead:
@@ -274,7 +298,7 @@ class Trainer:
                 shutdown()
             del batches
         model_path = None
-        if lead:
+        if lead and self.do_export:
             model_path = self.export(self.out_dir / MODEL_NAME)
         return TrainResult(self.out_dir, model_path, list(self.history),
                            count_parameters(self.net))
@@ -291,21 +315,40 @@ class Trainer:
             if batch['epoch'] != epoch or batch['step'] != step:
                 raise RuntimeError(f'data stream out of step: expected epoch {epoch} step '
                                    f'{step}, got {batch["epoch"]} {batch["step"]}')
-            value = self.train_step(batch)
+            value = self.train_step(batch, self.confidence_on)
+            if not self.confidence_on:
+                self._update_warmup(value, epoch * tc.steps_per_epoch + step + 1)
             total += value
             bar.set_postfix(loss=f'{value:.3f}')
         bar.close()
         return total / tc.steps_per_epoch
 
-    def train_step(self, batch: dict) -> float:
-        """One optimiser step on a :func:`mesh_mcl_ros.data.make_batch` dict -> loss value."""
+    def _update_warmup(self, nll: float, steps_done: int) -> None:
+        """Track the warm-up NLL; switch to Eq. 3 once it beats the uniform ``log V``."""
+        if not (self.cfg.model.head == 'decoder' and self.cfg.model.confidence):
+            return
+        if self.world > 1:
+            t = torch.tensor([nll], dtype=torch.float64, device=self.device)
+            dist.all_reduce(t)
+            nll = float(t.item()) / self.world
+        d = WARMUP_EMA_DECAY
+        self.nll_ema = nll if self.nll_ema is None else d * self.nll_ema + (1 - d) * nll
+        log_v = math.log(self.scene.volume_m3)
+        if steps_done >= self.cfg.train.confidence_warmup_steps and self.nll_ema < log_v:
+            self.confidence_on = True
+            log.info('step %d: MoG NLL %.3f < log V %.3f, training with the confidence NLL',
+                     steps_done, self.nll_ema, log_v)
+
+    def train_step(self, batch: dict, use_confidence: bool = True) -> float:
+        """One optimiser step on a :func:`mesh_mcl_ros.data.make_batch` dict -> loss value
+        (``use_confidence=False``: the MoG NLL even for a confidence model, the warm-up)."""
         dev = self.device
         points = batch['points'].to(dev, non_blocking=True)
         fps = [f.to(dev, non_blocking=True) for f in batch['fps']]
         ball = [b.to(dev, non_blocking=True) for b in batch['ball']]
         gt = batch['gt'].to(dev, non_blocking=True)
         with autocast(self.precision, dev):
-            loss = self.step_module(points, fps, ball, gt)
+            loss = self.step_module(points, fps, ball, gt, use_confidence)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.train.grad_clip > 0:

@@ -94,6 +94,7 @@ def tiny_config(**train) -> Config:
     cfg.train.lr = 1e-3
     cfg.train.precision = 'fp32'
     cfg.train.torch_threads = 1  # the CI machine's 2 cores are shared: no OpenMP spinning
+    cfg.train.confidence_warmup_steps = 0
     for k, v in train.items():
         setattr(cfg.train, k, v)
     return cfg
@@ -142,13 +143,41 @@ def test_training_lowers_the_loss_and_exports(tmp_path):
     assert np.all(mog.means[:, :2] > -3) and np.all(mog.means[:, :2] < 9)
 
 
+def test_confidence_warmup_leaves_the_gate_untouched(tmp_path):
+    def beta_weights(warmup: int) -> tuple[torch.Tensor, torch.Tensor]:
+        trainer = Trainer(tiny_config(epochs=1, steps_per_epoch=3, val_size=0,
+                                      confidence_warmup_steps=warmup),
+                          tmp_path / str(warmup), BoxRoomSource(), progress=False,
+                          export=False)
+        trainer.setup()
+        before = trainer.net.decoder.beta_head.weight.detach().clone()
+        trainer.run()
+        return before, trainer.net.decoder.beta_head.weight.detach()
+
+    before, after = beta_weights(warmup=5)  # three steps, all in the warm-up: plain MoG NLL
+    torch.testing.assert_close(before, after, rtol=0, atol=0)
+    before, after = beta_weights(warmup=0)  # no warm-up: Eq. 3 trains the gate at once
+    assert (before - after).abs().max() > 1e-4
+    # The switch waits until the MoG beats the uniform 1/V (log V = log 60 m^3 = 4.09 here).
+    trainer = Trainer(tiny_config(epochs=1, steps_per_epoch=4, val_size=0,
+                                  confidence_warmup_steps=2), tmp_path / 'switch',
+                      BoxRoomSource(), progress=False, export=False)
+    trainer.run()
+    assert trainer.nll_ema is not None and trainer.confidence_on == (trainer.nll_ema < 4.0943)
+    assert trainer.history[0]['confidence_loss'] == int(trainer.confidence_on)
+
+
 def test_resume_reproduces_the_uninterrupted_run(tmp_path):
-    full = Trainer(tiny_config(epochs=2), tmp_path / 'full', BoxRoomSource(), progress=False)
+    def cfg(epochs: int) -> Config:  # the warm-up state (NLL running mean) crosses epochs
+        return tiny_config(epochs=epochs, confidence_warmup_steps=3)
+
+    full = Trainer(cfg(2), tmp_path / 'full', BoxRoomSource(), progress=False)
     full.run()
-    Trainer(tiny_config(epochs=1), tmp_path / 'split', BoxRoomSource(), progress=False).run()
-    resumed = Trainer(tiny_config(epochs=2), tmp_path / 'split', BoxRoomSource(),
-                      resume=True, progress=False)
+    Trainer(cfg(1), tmp_path / 'split', BoxRoomSource(), progress=False).run()
+    resumed = Trainer(cfg(2), tmp_path / 'split', BoxRoomSource(), resume=True,
+                      progress=False)
     resumed.run()
+    assert resumed.nll_ema == full.nll_ema and resumed.confidence_on == full.confidence_on
     a, b = full.net.state_dict(), resumed.net.state_dict()
     assert a.keys() == b.keys()
     for k in a:
@@ -191,7 +220,7 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
                       MASTER_ADDR='127.0.0.1', MASTER_PORT=str(port))
     torch.set_num_threads(1)
     trainer = Trainer(tiny_config(epochs=1, steps_per_epoch=2, val_size=0), out,
-                      BoxRoomSource(), progress=False)
+                      BoxRoomSource(), progress=False, export=False)
     trainer.run()
     torch.save(trainer.net.state_dict(), os.path.join(out, f'rank{rank}.pt'))
     torch.distributed.destroy_process_group()
@@ -208,8 +237,10 @@ def test_ddp_two_process_step_on_gloo(tmp_path):
     for k in params:  # BatchNorm statistics stay per rank; weights are synchronised
         assert torch.equal(r0[k], r1[k]), k  # gradients were averaged across the ranks
     single = Trainer(tiny_config(epochs=1, steps_per_epoch=2, val_size=0), tmp_path / 'one',
-                     BoxRoomSource(), progress=False)
+                     BoxRoomSource(), progress=False, export=False)
     single.run()
     s0 = single.net.state_dict()
     assert any(not torch.equal(s0[k], r0[k]) for k in params if 'weight' in k)
-    assert (tmp_path / 'model.pt').is_file() and not (tmp_path / 'rank1').exists()
+    # Only rank 0 writes the training folder.
+    assert (tmp_path / 'checkpoint.pt').is_file() and (tmp_path / 'train_log.csv').is_file()
+    assert read_checkpoint(tmp_path / 'checkpoint.pt')['epoch'] == 1

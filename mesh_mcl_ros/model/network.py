@@ -110,14 +110,21 @@ class DecoderNetwork(_Normalized):
     @torch.jit.ignore
     def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
                      ball_idx: List[torch.Tensor], gt: torch.Tensor,
-                     volume_m3: float) -> torch.Tensor:
-        """Per-sample loss ``(B,)``: Eq. 3 (confidence) or Eq. 2; ``gt (B, 3)`` metres."""
+                     volume_m3: float, use_confidence: bool = True) -> torch.Tensor:
+        """Per-sample loss ``(B,)``; ``gt (B, 3)`` metres.
+
+        Eq. 3 (confidence NLL) for a model with the confidence head, Eq. 2 (MoG NLL) without
+        it or with ``use_confidence=False`` (the trainer's warm-up; the confidence head then
+        gets a zero gradient, so DDP still sees every parameter used).
+        """
         means, sigmas, log_w, beta_logit = self._params(
             self.encoder.forward_grouped(points, fps_idx, ball_idx))
         nll = mog_nll(gt, means, sigmas, log_w)
-        if self.confidence:
+        if not self.confidence:
+            return nll
+        if use_confidence:
             return confidence_nll(-nll, beta_logit, volume_m3)
-        return nll
+        return nll + 0.0 * beta_logit
 
 
 class DiffusionNetwork(_Normalized):
@@ -147,8 +154,9 @@ class DiffusionNetwork(_Normalized):
     @torch.jit.ignore
     def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
                      ball_idx: List[torch.Tensor], gt: torch.Tensor,
-                     volume_m3: float) -> torch.Tensor:
-        """Per-sample epsilon-MSE ``(B,)``; ``gt (B, 3)`` metres (``volume_m3`` unused)."""
+                     volume_m3: float, use_confidence: bool = True) -> torch.Tensor:
+        """Per-sample epsilon-MSE ``(B,)``; ``gt (B, 3)`` metres (``volume_m3`` and
+        ``use_confidence`` unused)."""
         emb = self.encoder.forward_grouped(points, fps_idx, ball_idx)
         return self.head.loss(emb, self.to_normalized(gt))
 
