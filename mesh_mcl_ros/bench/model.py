@@ -6,8 +6,9 @@ confidence decoder; ``model_params_plain`` without the confidence token),
 ``diffusion_vs_decoder_latency_ratio``, and a profile of one call: ``profile_sampling_ms``
 (farthest point sampling), ``profile_grouping_ms`` (ball queries), ``profile_mlp_ms``
 (PointNet++ MLPs), ``profile_decoder_ms`` (transformer + heads), ``profile_prepare_ms``
-(validation + resampling). The networks are untrained (latency does not depend on the
-weights); the scan is simulated in the ``apartment`` world.
+(validation + resampling); ``model_call_ms_p50_1thread`` with one intra-op thread (on a
+shared 2-core machine OpenMP threads stall each other). The networks are untrained (latency
+does not depend on the weights); the scan is simulated in the ``apartment`` world.
 """
 
 from __future__ import annotations
@@ -103,6 +104,11 @@ def run(quick: bool) -> dict:
         fp32 = ObservationModel.load(dec_path, precision='fp32')
         out['model_call_ms_p50_fp32'] = median_ms(lambda: fp32.predict(scan), repeats,
                                                   warmup=3)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        out['model_call_ms_p50_1thread'] = median_ms(lambda: model.predict(scan), repeats,
+                                                     warmup=3)
+        torch.set_num_threads(threads)
         diffusion = ObservationModel.load(diff_path)
         dec_ms = median_ms(lambda: model.predict(scan), repeats, warmup=1)
         diff_ms = median_ms(lambda: diffusion.predict(scan), repeats, warmup=3)
