@@ -244,3 +244,40 @@ def test_ddp_two_process_step_on_gloo(tmp_path):
     # Only rank 0 writes the training folder.
     assert (tmp_path / 'checkpoint.pt').is_file() and (tmp_path / 'train_log.csv').is_file()
     assert read_checkpoint(tmp_path / 'checkpoint.pt')['epoch'] == 1
+
+
+def test_cli_train_and_export_a_mesh_file(tmp_path, capsys):
+    import json
+
+    import trimesh
+
+    from mesh_mcl_ros import cli
+
+    box = trimesh.creation.box(extents=[8.0, 6.0, 3.0])
+    box.apply_translation([4.0, 3.0, 1.5])
+    box.export(tmp_path / 'box.ply')
+    tiny = ['model.sa_npoints=[64,16,4]', 'model.sa_nsamples=[8,8,8]',
+            'model.sa_mlps=[[16,16,32],[32,32,32],[32,32,32]]', 'model.global_mlp=[32,32]',
+            'model.d_model=32', 'model.num_heads=2', 'model.num_layers=1',
+            'model.dim_feedforward=64', 'model.num_points=256', 'preprocess.num_points=256',
+            'sensor.sim_azimuth_steps=90', 'train.val_size=8', 'train.batch_size=4',
+            'train.num_workers=0', 'train.torch_threads=1', 'floors.check_normals=false']
+    out = tmp_path / 'run'
+    rc = cli.main(['train', '--mesh', str(tmp_path / 'box.ply'), '--out', str(out),
+                   '--epochs', '1', '--steps-per-epoch', '2', '--set', *tiny, '--json'])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary['history'][0]['epoch'] == 1 and summary['parameters'] > 0
+    saved = Config.load(out / 'config.yaml')
+    assert saved.model.sa_npoints == [64, 16, 4] and saved.train.steps_per_epoch == 2
+    rc = cli.main(['export', '--checkpoint', str(out / 'checkpoint.pt'),
+                   '--out', str(tmp_path / 'exported.pt')])
+    assert rc == 0
+    a = ObservationModel.load(out / 'model.pt', warmup=False)
+    b = ObservationModel.load(tmp_path / 'exported.pt', warmup=False)
+    assert a.mesh_fingerprint == b.mesh_fingerprint and a.volume_m3 == b.volume_m3 > 0
+    # A checkpoint that is not one is refused with exit code 1 and a message.
+    (tmp_path / 'bad.pt').write_bytes(b'nonsense')
+    assert cli.main(['export', '--checkpoint', str(tmp_path / 'bad.pt'),
+                     '--out', str(tmp_path / 'x.pt')]) == 1
+    assert 'not a readable checkpoint' in capsys.readouterr().err
