@@ -158,6 +158,11 @@ class ModelConfig:
     #: Inference precision of ObservationModel: ``auto`` (bf16 autocast on CPUs with
     #: AMX/AVX512-BF16 and on bf16-capable GPUs, fp32 otherwise), ``bf16`` or ``fp32``.
     inference_precision: str = 'auto'
+    #: Intra-op threads ObservationModel.load sets for the process (torch.set_num_threads)
+    #: when > 0; 0 leaves torch's setting. 1 by default: on the shared 2-core build machines
+    #: two OpenMP threads stall each other (912 ms vs 37 ms per call measured under load),
+    #: and one thread keeps a call well under the ~1 s update period.
+    inference_threads: int = 1
 
 
 @dataclass

@@ -6,9 +6,11 @@ confidence decoder; ``model_params_plain`` without the confidence token),
 ``diffusion_vs_decoder_latency_ratio``, and a profile of one call: ``profile_sampling_ms``
 (farthest point sampling), ``profile_grouping_ms`` (ball queries), ``profile_mlp_ms``
 (PointNet++ MLPs), ``profile_decoder_ms`` (transformer + heads), ``profile_prepare_ms``
-(validation + resampling); ``model_call_ms_p50_1thread`` with one intra-op thread (on a
-shared 2-core machine OpenMP threads stall each other). The networks are untrained (latency
-does not depend on the weights); the scan is simulated in the ``apartment`` world.
+(validation + resampling). ``model_call_ms_p50`` / ``_fp32`` use torch's default thread
+count (``default_threads``); the ``*_1thread`` figures, the diffusion ratio and the profile
+use one intra-op thread, the default of ``model.inference_threads`` (on a shared 2-core
+machine OpenMP threads stall each other). The networks are untrained (latency does not
+depend on the weights); the scan is simulated in the ``apartment`` world.
 """
 
 from __future__ import annotations
@@ -92,28 +94,32 @@ def run(quick: bool) -> dict:
         'model_params': count_parameters(build_model(cfg.model)),
         'model_params_plain': count_parameters(build_model(plain.model)),
     }
+    threads = torch.get_num_threads()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         dec_path = _exported(cfg, folder, 'decoder.pt')
         diff_path = _exported(diff, folder, 'diffusion.pt')
         t0 = time.perf_counter()
-        model = ObservationModel.load(dec_path)
+        model = ObservationModel.load(dec_path, threads=0)  # torch's default thread count
         out['model_load_s'] = time.perf_counter() - t0
         out['model_precision'] = model.precision
+        out['default_threads'] = threads
+        fp32 = ObservationModel.load(dec_path, precision='fp32', threads=0)
         out['model_call_ms_p50'] = median_ms(lambda: model.predict(scan), repeats, warmup=3)
-        fp32 = ObservationModel.load(dec_path, precision='fp32')
         out['model_call_ms_p50_fp32'] = median_ms(lambda: fp32.predict(scan), repeats,
                                                   warmup=3)
-        threads = torch.get_num_threads()
+        # The rest with one thread, model.inference_threads' default.
         torch.set_num_threads(1)
-        out['model_call_ms_p50_1thread'] = median_ms(lambda: model.predict(scan), repeats,
-                                                     warmup=3)
-        torch.set_num_threads(threads)
-        diffusion = ObservationModel.load(diff_path)
-        dec_ms = median_ms(lambda: model.predict(scan), repeats, warmup=1)
-        diff_ms = median_ms(lambda: diffusion.predict(scan), repeats, warmup=3)
-        out['diffusion_call_ms_p50'] = diff_ms
-        out['diffusion_vs_decoder_latency_ratio'] = diff_ms / dec_ms
-        out.update(_profile(model, scan, repeats))
-    out['torch_threads'] = torch.get_num_threads()
+        try:
+            dec_ms = median_ms(lambda: model.predict(scan), repeats, warmup=3)
+            out['model_call_ms_p50_1thread'] = dec_ms
+            out['model_call_ms_p50_fp32_1thread'] = median_ms(lambda: fp32.predict(scan),
+                                                              repeats, warmup=3)
+            diffusion = ObservationModel.load(diff_path, threads=0)
+            diff_ms = median_ms(lambda: diffusion.predict(scan), repeats, warmup=3)
+            out['diffusion_call_ms_p50_1thread'] = diff_ms
+            out['diffusion_vs_decoder_latency_ratio'] = diff_ms / dec_ms
+            out.update(_profile(model, scan, repeats))
+        finally:
+            torch.set_num_threads(threads)
     return out

@@ -53,11 +53,14 @@ class ObservationModel:
             ``model.inference_precision`` from the file's config.
         device: torch device for the network.
         seed: seed of the input resampling (and of the diffusion sampler's noise).
+        threads: intra-op threads to set for the process (``torch.set_num_threads``) when
+            > 0; ``None`` takes ``model.inference_threads`` from the file's config; 0 leaves
+            torch's setting.
     """
 
     def __init__(self, module: torch.jit.ScriptModule, metadata: dict,
                  precision: str | None = None, device: str | torch.device = 'cpu',
-                 seed: int = 0) -> None:
+                 seed: int = 0, threads: int | None = None) -> None:
         self.module = module.eval()
         self.metadata = metadata
         try:
@@ -68,6 +71,9 @@ class ObservationModel:
         self.device = torch.device(device)
         self.precision = resolve_precision(precision or self.config.model.inference_precision,
                                            self.device)
+        threads = self.config.model.inference_threads if threads is None else threads
+        if threads > 0 and torch.get_num_threads() != threads:
+            torch.set_num_threads(int(threads))  # process-wide (4 ms to change: not per call)
         self.rng = np.random.default_rng(seed)
         self._seed = int(seed)
         self._calls = 0
@@ -76,14 +82,15 @@ class ObservationModel:
     @classmethod
     def load(cls, path: str | Path, mesh_fingerprint: str | None = None,
              precision: str | None = None, device: str | torch.device = 'cpu',
-             seed: int = 0, warmup: bool = True) -> ObservationModel:
+             seed: int = 0, warmup: bool = True,
+             threads: int | None = None) -> ObservationModel:
         """Load an exported model file.
 
         Args:
             path: the ``.pt`` file.
             mesh_fingerprint: the fingerprint of the mesh in use (``MeshMap.fingerprint``);
                 when given, a model trained on another mesh is refused.
-            precision, device, seed: see the class.
+            precision, device, seed, threads: see the class.
             warmup: run :meth:`warm_up` so that the first real call is fast.
 
         Raises:
@@ -96,7 +103,8 @@ class ObservationModel:
                 f'{path} was trained for mesh {trained[:16]}..., but the mesh in use is '
                 f'{mesh_fingerprint[:16]}...; train a model on this mesh ("mesh-mcl train '
                 '--mesh ...") or load the mesh the model was trained on')
-        model = cls(module, meta, precision=precision, device=device, seed=seed)
+        model = cls(module, meta, precision=precision, device=device, seed=seed,
+                    threads=threads)
         if warmup:
             model.warm_up()
         return model
