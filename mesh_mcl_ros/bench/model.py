@@ -6,11 +6,12 @@ confidence decoder; ``model_params_plain`` without the confidence token),
 ``diffusion_vs_decoder_latency_ratio``, and a profile of one call: ``profile_sampling_ms``
 (farthest point sampling), ``profile_grouping_ms`` (ball queries), ``profile_mlp_ms``
 (PointNet++ MLPs), ``profile_decoder_ms`` (transformer + heads), ``profile_prepare_ms``
-(validation + resampling). ``model_call_ms_p50`` / ``_fp32`` use torch's default thread
-count (``default_threads``); the ``*_1thread`` figures, the diffusion ratio and the profile
-use one intra-op thread, the default of ``model.inference_threads`` (on a shared 2-core
-machine OpenMP threads stall each other). The networks are untrained (latency does not
-depend on the weights); the scan is simulated in the ``apartment`` world.
+(validation + resampling). Everything runs with the product defaults
+(``model.inference_threads`` = 1 intra-op thread, reported as ``model_threads``) except
+``model_call_ms_p50_default_threads``, which keeps torch's default thread count
+(``torch_default_threads``; on a shared 2-core machine OpenMP threads stall each other).
+The networks are untrained (latency does not depend on the weights); the scan is simulated
+in the ``apartment`` world.
 """
 
 from __future__ import annotations
@@ -55,9 +56,8 @@ def _profile(model: ObservationModel, scan: np.ndarray, repeats: int) -> dict:
     mc = model.config.model
     pts = model.prepare(scan)
     t_sampling = median_ms(lambda: _fps_chain(pts, mc.sa_npoints), repeats)
-    t_group = median_ms(lambda: grouping.group_cloud(pts, mc.sa_npoints, mc.sa_radii,
-                                                     mc.sa_nsamples), repeats)
     fps, ball = grouping.group_cloud(pts, mc.sa_npoints, mc.sa_radii, mc.sa_nsamples)
+    t_ball = median_ms(lambda: _ball_queries(pts, fps, mc), repeats)
     p = torch.from_numpy(pts)[None]
     f = [torch.from_numpy(x)[None] for x in fps]
     b = [torch.from_numpy(x)[None] for x in ball]
@@ -70,10 +70,21 @@ def _profile(model: ObservationModel, scan: np.ndarray, repeats: int) -> dict:
     return {
         'profile_prepare_ms': median_ms(lambda: model.prepare(scan), repeats),
         'profile_sampling_ms': t_sampling,
-        'profile_grouping_ms': max(t_group - t_sampling, 0.0),
+        'profile_grouping_ms': t_ball,
         'profile_mlp_ms': t_mlp,
         'profile_decoder_ms': t_dec,
     }
+
+
+def _ball_queries(pts: np.ndarray, fps: list[np.ndarray], mc) -> None:
+    """The cKDTree part of ``group_cloud`` (trees + ball queries), centroids given."""
+    from scipy.spatial import cKDTree
+
+    cur = pts
+    for f, r, k in zip(fps, mc.sa_radii, mc.sa_nsamples):
+        cKDTree(cur).query(cur[f], k=k, distance_upper_bound=r,
+                           workers=grouping.KDTREE_WORKERS)
+        cur = cur[f]
 
 
 def _fps_chain(pts: np.ndarray, npoints: list[int]) -> None:
@@ -99,25 +110,26 @@ def run(quick: bool) -> dict:
         folder = Path(tmp)
         dec_path = _exported(cfg, folder, 'decoder.pt')
         diff_path = _exported(diff, folder, 'diffusion.pt')
-        t0 = time.perf_counter()
-        model = ObservationModel.load(dec_path, threads=0)  # torch's default thread count
-        out['model_load_s'] = time.perf_counter() - t0
-        out['model_precision'] = model.precision
-        out['default_threads'] = threads
-        fp32 = ObservationModel.load(dec_path, precision='fp32', threads=0)
-        out['model_call_ms_p50'] = median_ms(lambda: model.predict(scan), repeats, warmup=3)
-        out['model_call_ms_p50_fp32'] = median_ms(lambda: fp32.predict(scan), repeats,
-                                                  warmup=3)
-        # The rest with one thread, model.inference_threads' default.
-        torch.set_num_threads(1)
         try:
+            # torch's default thread count first ...
+            many = ObservationModel.load(dec_path, threads=0)
+            out['torch_default_threads'] = threads
+            out['model_call_ms_p50_default_threads'] = median_ms(lambda: many.predict(scan),
+                                                                 repeats, warmup=3)
+            # ... then the product defaults (model.inference_threads, _precision).
+            t0 = time.perf_counter()
+            model = ObservationModel.load(dec_path)
+            out['model_load_s'] = time.perf_counter() - t0
+            out['model_precision'] = model.precision
+            out['model_threads'] = torch.get_num_threads()
             dec_ms = median_ms(lambda: model.predict(scan), repeats, warmup=3)
-            out['model_call_ms_p50_1thread'] = dec_ms
-            out['model_call_ms_p50_fp32_1thread'] = median_ms(lambda: fp32.predict(scan),
-                                                              repeats, warmup=3)
-            diffusion = ObservationModel.load(diff_path, threads=0)
+            out['model_call_ms_p50'] = dec_ms
+            fp32 = ObservationModel.load(dec_path, precision='fp32')
+            out['model_call_ms_p50_fp32'] = median_ms(lambda: fp32.predict(scan), repeats,
+                                                      warmup=3)
+            diffusion = ObservationModel.load(diff_path)
             diff_ms = median_ms(lambda: diffusion.predict(scan), repeats, warmup=3)
-            out['diffusion_call_ms_p50_1thread'] = diff_ms
+            out['diffusion_call_ms_p50'] = diff_ms
             out['diffusion_vs_decoder_latency_ratio'] = diff_ms / dec_ms
             out.update(_profile(model, scan, repeats))
         finally:
