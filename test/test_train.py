@@ -123,24 +123,30 @@ def test_stub_scene_and_dataset_are_seeded():
 
 
 def test_training_lowers_the_loss_and_exports(tmp_path):
-    cfg = tiny_config(steps_per_epoch=25, epochs=4, precision='auto', lr=3e-3)
+    # 200 steps of the confidence decoder on the stub room (heading fixed): it localises.
+    cfg = tiny_config(steps_per_epoch=50, epochs=4, precision='auto', val_size=32)
+    cfg.model.sa_npoints = [128, 64, 32]
     result = Trainer(cfg, tmp_path, BoxRoomSource(), progress=False).run()
     losses = [row['train_loss'] for row in result.history]
-    assert len(losses) == 4
-    assert losses[-1] < losses[0] - 0.5, losses
     errors = [row['val_mean_error_m'] for row in result.history]
-    assert max(errors) < 2.5, errors  # metres, map frame: the MAP stays inside the room
+    assert len(losses) == 4
+    assert losses[-1] < losses[0] - 1.5, losses
+    # Metres, MAP estimate vs ground truth; guessing the room centre gives about 1.6 m.
+    assert errors[-1] < 1.2 and errors[-1] < errors[0] - 0.4, errors
+    assert result.history[-1]['val_recall@1'] >= 0.5, result.history[-1]
     for name in ('config.yaml', 'checkpoint.pt', 'train_log.csv', 'learning_curve.png',
                  'model.pt'):
         assert (tmp_path / name).is_file(), name
     assert (tmp_path / 'train_log.csv').read_text().count('\n') == 5
     model = ObservationModel.load(tmp_path / 'model.pt', mesh_fingerprint='box' + '0' * 61)
     assert model.metadata['training']['epochs'] == 4
+    # The exported file localises like the trainer's validation did.
     scene = BoxRoomSource().build()
     rng = np.random.default_rng(9)
-    pose = scene.sample_poses(1, rng)
-    mog = model.predict(scene.simulate(pose, rng)[0])
-    assert np.all(mog.means[:, :2] > -3) and np.all(mog.means[:, :2] < 9)
+    poses = scene.sample_poses(16, rng)
+    mogs = model.predict_batch(list(scene.simulate(poses, rng)))
+    err = [np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(mogs, poses)]
+    assert np.mean(err) < 1.5, err
 
 
 def test_confidence_warmup_leaves_the_gate_untouched(tmp_path):
