@@ -66,3 +66,18 @@ def test_dbscan_scale_and_edge_cases(rng):
         x = np.concatenate([blob, [far]])
         assert np.array_equal(dbscan(x, 1.0, 100),
                               DBSCAN(eps=1.0, min_samples=100).fit(x).labels_)
+
+
+@pytest.mark.parametrize('dims', [2, 3])
+def test_dbscan_particles_scattered_over_kilometres(rng, dims):
+    """1000 particles over 1e6 m (a diverged filter): the dense super-cell table would need
+    terabytes, so the grid hands over to sklearn -- same labels, no MemoryError. A tight blob
+    of 200 particles among them must still come out as a cluster."""
+    x = rng.uniform(0.0, 1e6, (1000, dims))
+    if dims == 3:
+        x[:, 2] = rng.uniform(0.0, 3.0, 1000)   # one storey high
+    x[:200] = x[0] + rng.normal(0.0, 0.2, (200, dims))
+    expected = DBSCAN(eps=1.0, min_samples=100).fit(x).labels_
+    got = dbscan(x, 1.0, 100)
+    assert np.array_equal(got, expected)
+    assert np.all(got[:200] == 0) and np.all(got[200:] == NOISE)

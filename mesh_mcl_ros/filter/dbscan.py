@@ -22,7 +22,9 @@ only lie in cells at most 4 cells away (:data:`_REACH_OFFSETS`).
   lowest-numbered such cluster (the first whose expansion reaches it in sklearn).
 
 Neighbourhoods use ``distance <= eps``, as in sklearn. Points spread so far that the grid's
-integer cell keys would overflow (over ~10^5 km at eps = 1 m) are handed to sklearn itself.
+integer cell keys would overflow (over ~10^5 km at eps = 1 m), or that the dense super-cell
+count table would exceed :data:`_MAX_SUPER_CELLS` (e.g. particles scattered over kilometres),
+are handed to sklearn itself (sparse clouds are cheap for it: few neighbours per point).
 """
 
 from __future__ import annotations
@@ -40,6 +42,10 @@ _CELL_SHRINK = 1.0 - 1e-9
 _REACH = 4
 #: Most cells a grid may span (its integer keys must not overflow int64).
 _MAX_KEYS = 2.0 ** 62
+#: Most super-cells (of 2 R + 1 cells a side) the dense count table of
+#: :meth:`_Grid.super_block_counts` may hold (int64: 32 MB); past it sklearn clusters instead.
+#: At eps = 1 m that is a padded extent of ~2.9e9 cells, e.g. 1.4 km x 1.4 km x 3 m.
+_MAX_SUPER_CELLS = 4_000_000
 #: Cell look-ups use a key -> cell table initialised to "empty" when the padded grid has at
 #: most this many cells per point, an uninitialised one with a key check up to this many
 #: cells in all, and binary search over the sorted keys beyond.
@@ -86,7 +92,8 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     if x.shape[1] < 3:
         x = np.pad(x, ((0, 0), (0, 3 - x.shape[1])))
     side = eps / (2.0 * np.sqrt(3.0)) * _CELL_SHRINK
-    if np.prod(np.ptp(x, axis=0) / side + 2 * _REACH + 2) > _MAX_KEYS:
+    span = np.ptp(x, axis=0) / side + 2 * _REACH + 2          # padded cells per axis
+    if np.prod(span) > _MAX_KEYS or np.prod(span / (2 * _REACH + 1) + 2) > _MAX_SUPER_CELLS:
         from sklearn.cluster import DBSCAN
 
         return DBSCAN(eps=eps, min_samples=min_samples).fit(x).labels_.astype(np.int64)
