@@ -188,3 +188,28 @@ def test_key_frames_and_storeys():
     np.testing.assert_array_equal(
         demo_plots.storey_of(np.array([-0.4, 0.7, 2.6, 3.7, 9.0]), np.array([0.0, 3.0])),
         [0, 0, 1, 1, 1])
+
+
+def test_cli_falls_back_to_the_oracle_without_a_shipped_model(tmp_path, monkeypatch, capsys):
+    """No --model and no shipped asset: the demo says so loudly and runs the oracle."""
+    from mesh_mcl_ros import cli, demo
+
+    monkeypatch.setattr(demo, 'ASSETS_DIR', tmp_path / 'no_assets')
+    seen = {}
+    monkeypatch.setattr(demo, 'run_demo', lambda opts, cfg: seen.setdefault('opts', opts))
+    assert cli.main(['demo', '--quick', '--out', str(tmp_path / 'out')]) == 0
+    assert seen['opts'].oracle is True
+    err = capsys.readouterr().err
+    assert 'No shipped model' in err and 'NOT the learned model' in err
+
+
+def test_cli_uses_a_given_model_without_the_oracle(tmp_path, monkeypatch):
+    from mesh_mcl_ros import cli, demo
+
+    monkeypatch.setattr(demo, 'ASSETS_DIR', tmp_path / 'no_assets')
+    seen = {}
+    monkeypatch.setattr(demo, 'run_demo', lambda opts, cfg: seen.setdefault('opts', opts))
+    model = tmp_path / 'm.pt'
+    model.write_bytes(b'x')
+    assert cli.main(['demo', '--model', str(model), '--out', str(tmp_path / 'out')]) == 0
+    assert seen['opts'].oracle is False

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+import sys
+from typing import Any
 
 from mesh_mcl_ros.config import Config
 
@@ -59,5 +61,27 @@ def run(args: argparse.Namespace) -> int:
                        duration_s=args.duration, as_built=args.as_built, seed=args.seed,
                        quick=args.quick, cloud_rate_hz=args.cloud_rate, replay_rate=args.rate,
                        domain_id=args.domain_id, oracle=args.oracle)
+    if not (opts.model or opts.mesh or opts.oracle) and not shipped_model(opts).is_file():
+        print(NO_SHIPPED_MODEL.format(path=shipped_model(opts)), file=sys.stderr, flush=True)
+        opts.oracle = True
     run_demo(opts, cfg)
     return 0
+
+
+#: Printed when the demo runs without --model and no trained model is shipped for the world.
+NO_SHIPPED_MODEL = '''
+[demo] ==========================================================================
+[demo] No shipped model {path}.
+[demo] Training one that localizes takes hours on a CPU (see README, "Training the
+[demo] shipped model"). The demo now runs with the ground-truth ORACLE observation
+[demo] source instead: a MoG centred on the true position plus decoys. This checks the
+[demo] ROS node, the particle filter, the bag and the pictures -- NOT the learned model.
+[demo] Pass --model FILE to localize with a model you trained.
+[demo] ==========================================================================
+'''
+
+
+def shipped_model(opts: Any) -> Path:
+    """Where the demo looks for the shipped model of ``opts.world`` (the default world)."""
+    from mesh_mcl_ros.demo import ASSETS_DIR, DEFAULT_WORLD
+    return ASSETS_DIR / f'{opts.world or DEFAULT_WORLD}.pt'
