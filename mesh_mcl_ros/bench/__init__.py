@@ -5,12 +5,13 @@ its figures (keys listed in DESIGN.md). Timings are medians over repeated runs; 
 measured side by side in one process.
 """
 
-#: group name -> module under mesh_mcl_ros.bench
+#: group name -> module exposing ``run(quick)``. The node group lives under ``ros/`` because
+#: it needs rclpy, which only ``mesh_mcl_ros.ros`` may import.
 GROUPS = {
-    'sim': 'sim',
-    'floors': 'floors',
-    'model': 'model',
-    'train': 'train',
-    'filter': 'filter',
-    'node': 'node',
+    'sim': 'mesh_mcl_ros.bench.sim',
+    'floors': 'mesh_mcl_ros.bench.floors',
+    'model': 'mesh_mcl_ros.bench.model',
+    'train': 'mesh_mcl_ros.bench.train',
+    'filter': 'mesh_mcl_ros.bench.filter',
+    'node': 'mesh_mcl_ros.ros.bench_node',
 }

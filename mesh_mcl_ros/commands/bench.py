@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, dict] = {}
     for group in args.only or list(GROUPS):
         log.info('bench group %s', group)
-        module = importlib.import_module(f'mesh_mcl_ros.bench.{GROUPS[group]}')
+        module = importlib.import_module(GROUPS[group])
         results[group] = module.run(quick=args.quick)
         log.info('%s: %s', group, results[group])
     if args.json:
