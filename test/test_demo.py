@@ -85,7 +85,7 @@ def test_quick_demo_through_the_node_with_the_oracle(tmp_path):
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(),
-                    reason=f'no shipped model {SHIPPED} yet (the lead trains it)')
+                    reason=f'no shipped model {SHIPPED} (README: training section)')
 def test_quick_demo_with_the_shipped_model_converges(tmp_path, capsys):
     assert cli.main(['demo', '--quick', '--out', str(tmp_path)]) == 0
     s = json.loads((tmp_path / 'summary.json').read_text())
