@@ -246,39 +246,23 @@ def simulate_walk_bag(scene: DemoScene, cfg: Config, path: Path, duration_s: flo
     ``/points`` (full XT32 pattern, ``cloud_rate_hz``), ``/odom`` (drifting, from the
     identity) and ``/ground_truth`` (base in map) at ``odom_rate_hz``. ``path`` is replaced.
     """
-    from mesh_mcl_ros.commands.simulate_bag import (
-        BASE_FRAME, body_twist, LIDAR_FRAME, MAP_FRAME, ODOM_FRAME, SIM_START_NS, xt32_cloud)
+    from mesh_mcl_ros.commands.simulate_bag import write_walk
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
-    from mesh_mcl_ros.ros.bag_io import BagWriter, Topics
+    from mesh_mcl_ros.ros.bag_io import BagWriter
     from mesh_mcl_ros.trajectories import generate_walk, odometry_with_drift
-    from tqdm import tqdm
 
     sim = LidarSimulator(scene.world_map, get_pattern(cfg.sensor, full=True), cfg.noise)
     walk = generate_walk(scene.building, duration_s, odom_rate_hz, rng)
     drifted = odometry_with_drift(walk, rng)
     extrinsic = np.asarray(cfg.node.lidar_extrinsic, float)
-    to_base = geometry.inverse(extrinsic)
-    gt_base = geometry.compose(walk.poses, to_base)
-    odom_base = geometry.compose(drifted.poses, to_base)
-    odom_base = geometry.compose(geometry.inverse(odom_base[0]), odom_base)
-    twist = body_twist(drifted.stamps, odom_base)
-    stamps_ns = SIM_START_NS + np.round((walk.stamps - walk.stamps[0]) * 1e9).astype(np.int64)
     step = max(1, int(round(odom_rate_hz / cloud_rate_hz)))
     if path.exists():
         shutil.rmtree(path)
-    topics = Topics()
-    n_clouds = 0
     with BagWriter(path, 'mcap') as bag:
-        for k in tqdm(range(len(stamps_ns)), desc='demo bag', unit='odom', file=sys.stderr):
-            t = int(stamps_ns[k])
-            bag.write_odometry(topics.odom, t, ODOM_FRAME, BASE_FRAME, odom_base[k], twist[k])
-            bag.write_pose(topics.ground_truth, t, MAP_FRAME, gt_base[k])
-            if k % step == 0:
-                bag.write_cloud(topics.points, t, LIDAR_FRAME,
-                                xt32_cloud(sim, walk.poses[k], t / 1e9, rng))
-                n_clouds += 1
+        n_clouds, start_ns = write_walk(bag, sim, walk, drifted, extrinsic, step, rng,
+                                        desc='demo bag')
     size = sum(f.stat().st_size for f in path.rglob('*') if f.is_file())
-    return WalkBag(path, walk, int(stamps_ns[0]), n_clouds, int(size))
+    return WalkBag(path, walk, start_ns, n_clouds, int(size))
 
 
 def load_model(path: Path, scene: DemoScene, cfg: Config, seed: int,

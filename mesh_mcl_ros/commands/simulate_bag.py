@@ -92,10 +92,53 @@ def xt32_cloud(sim: object, pose: np.ndarray, stamp_s: float, rng: np.random.Gen
     return pack_xt32(points, times, hit % pattern.channels)
 
 
+def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsic: np.ndarray,
+               cloud_every: int, rng: np.random.Generator, tf: bool = False,
+               desc: str = 'simulate-bag') -> tuple[int, int]:
+    """Write one simulated walk into an open ``BagWriter``; shared by this command and the demo.
+
+    Args:
+        bag: an open :class:`mesh_mcl_ros.ros.bag_io.BagWriter`.
+        sim: the LiDAR simulator of the world the robot walks through.
+        walk: ground-truth LiDAR poses (``trajectories.Trajectory``, map frame).
+        drifted: the same walk as a drifting odometry source reports it.
+        extrinsic: ``(7,)`` base -> lidar.
+        cloud_every: one cloud every this many odometry stamps.
+        rng: noise of the simulated scans.
+        tf: also write ``/tf`` (odom -> base, base -> lidar).
+
+    Returns:
+        ``(number of clouds, first stamp in ns)``. Odometry starts at the identity; stamps
+        start at :data:`SIM_START_NS`.
+    """
+    from mesh_mcl_ros.ros.bag_io import Topics
+
+    to_base = geometry.inverse(extrinsic)
+    gt_base = geometry.compose(walk.poses, to_base)
+    odom_base = geometry.compose(drifted.poses, to_base)
+    odom_base = geometry.compose(geometry.inverse(odom_base[0]), odom_base)
+    twist = body_twist(drifted.stamps, odom_base)
+    stamps_ns = SIM_START_NS + np.round((walk.stamps - walk.stamps[0]) * 1e9).astype(np.int64)
+    topics = Topics()
+    n_clouds = 0
+    for k in tqdm(range(len(stamps_ns)), desc=desc, unit='odom', file=sys.stderr):
+        t = int(stamps_ns[k])
+        bag.write_odometry(topics.odom, t, ODOM_FRAME, BASE_FRAME, odom_base[k], twist[k])
+        bag.write_pose(topics.ground_truth, t, MAP_FRAME, gt_base[k])
+        if tf:
+            bag.write_tf(topics.tf, t, [(ODOM_FRAME, BASE_FRAME, odom_base[k]),
+                                        (BASE_FRAME, LIDAR_FRAME, extrinsic)])
+        if k % cloud_every == 0:
+            bag.write_cloud(topics.points, t, LIDAR_FRAME,
+                            xt32_cloud(sim, walk.poses[k], t / 1e9, rng))
+            n_clouds += 1
+    return n_clouds, int(stamps_ns[0])
+
+
 def run(args: argparse.Namespace) -> int:
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
     from mesh_mcl_ros.mesh import Building, load_mesh, MeshMap
-    from mesh_mcl_ros.ros.bag_io import BagWriter, Topics
+    from mesh_mcl_ros.ros.bag_io import BagWriter
     from mesh_mcl_ros.trajectories import generate_walk, odometry_with_drift
     from mesh_mcl_ros.worlds import as_built, load_building_mesh
 
@@ -112,27 +155,9 @@ def run(args: argparse.Namespace) -> int:
     walk = generate_walk(building, args.duration, args.odom_rate, rng)
     drifted = odometry_with_drift(walk, rng)
     extrinsic = np.asarray(cfg.node.lidar_extrinsic, float)
-    to_base = geometry.inverse(extrinsic)
-    gt_base = geometry.compose(walk.poses, to_base)
-    odom_base = geometry.compose(drifted.poses, to_base)
-    odom_base = geometry.compose(geometry.inverse(odom_base[0]), odom_base)
-    twist = body_twist(drifted.stamps, odom_base)
-    stamps_ns = SIM_START_NS + np.round((walk.stamps - walk.stamps[0]) * 1e9).astype(np.int64)
     step = max(1, int(round(args.odom_rate / args.cloud_rate)))
-    topics = Topics()
-    n_clouds = 0
     with BagWriter(args.out, args.format) as bag:
-        for k in tqdm(range(len(stamps_ns)), desc='simulate-bag', unit='odom', file=sys.stderr):
-            t = int(stamps_ns[k])
-            bag.write_odometry(topics.odom, t, ODOM_FRAME, BASE_FRAME, odom_base[k], twist[k])
-            bag.write_pose(topics.ground_truth, t, MAP_FRAME, gt_base[k])
-            if args.tf:
-                bag.write_tf(topics.tf, t, [(ODOM_FRAME, BASE_FRAME, odom_base[k]),
-                                            (BASE_FRAME, LIDAR_FRAME, extrinsic)])
-            if k % step == 0:
-                cloud = xt32_cloud(sim, walk.poses[k], t / 1e9, rng)
-                bag.write_cloud(topics.points, t, LIDAR_FRAME, cloud)
-                n_clouds += 1
+        n_clouds, _ = write_walk(bag, sim, walk, drifted, extrinsic, step, rng, tf=args.tf)
     log.info('wrote %s (%s): %d clouds, %d odometry and ground-truth messages, %.1f s',
-             args.out, args.format, n_clouds, len(stamps_ns), walk.stamps[-1] - walk.stamps[0])
+             args.out, args.format, n_clouds, len(walk.stamps), walk.stamps[-1] - walk.stamps[0])
     return 0
