@@ -44,7 +44,8 @@ HEADS = ('decoder', 'diffusion')
 
 
 class _Normalized(nn.Module):
-    """Holds the encoder and the map-frame normalisation buffers."""
+    """Holds the encoder, the map-frame normalisation buffers and the two entry points;
+    each subclass defines ``head_outputs(embedding (B, E)) -> Outputs``."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -66,6 +67,18 @@ class _Normalized(nn.Module):
                       ball_idx: List[torch.Tensor]) -> torch.Tensor:
         """PointNet++ embedding ``(B, E)`` with precomputed grouping indices."""
         return self.encoder.forward_grouped(points, fps_idx, ball_idx)
+
+    @torch.jit.export
+    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
+                        ball_idx: List[torch.Tensor]) -> Outputs:
+        """MoG ``(means (B,K,3) m, sigmas (B,K,2) m, weights (B,K), beta (B,))`` from points
+        ``(B, N, 3)`` and precomputed grouping indices (the fast path)."""
+        return self.head_outputs(self.embed_grouped(points, fps_idx, ball_idx))
+
+    def forward(self, points: torch.Tensor) -> Outputs:
+        """The same from points ``(B, N, 3)`` alone (pure-torch grouping inside the file)."""
+        fps_idx, ball_idx = self.encoder.group(points)
+        return self.forward_grouped(points, fps_idx, ball_idx)
 
     def to_normalized(self, r: torch.Tensor) -> torch.Tensor:
         """Map-frame positions ``(..., 3)`` metres -> normalised coordinates."""
@@ -97,15 +110,6 @@ class DecoderNetwork(_Normalized):
         """MoG in metres from the encoder's embedding ``(B, E)``."""
         means, sigmas, log_w, beta_logit = self._params(embedding)
         return means, sigmas, torch.exp(log_w), torch.sigmoid(beta_logit)
-
-    @torch.jit.export
-    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
-                        ball_idx: List[torch.Tensor]) -> Outputs:
-        return self.head_outputs(self.embed_grouped(points, fps_idx, ball_idx))
-
-    def forward(self, points: torch.Tensor) -> Outputs:
-        fps_idx, ball_idx = self.encoder.group(points)
-        return self.forward_grouped(points, fps_idx, ball_idx)
 
     @torch.jit.ignore
     def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
@@ -141,15 +145,6 @@ class DiffusionNetwork(_Normalized):
         means = self.to_metres(self.head.sample(embedding))
         sigmas, weights, beta = uniform_mog_params(means, self.sigma_m)
         return means, sigmas, weights, beta
-
-    @torch.jit.export
-    def forward_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
-                        ball_idx: List[torch.Tensor]) -> Outputs:
-        return self.head_outputs(self.embed_grouped(points, fps_idx, ball_idx))
-
-    def forward(self, points: torch.Tensor) -> Outputs:
-        fps_idx, ball_idx = self.encoder.group(points)
-        return self.forward_grouped(points, fps_idx, ball_idx)
 
     @torch.jit.ignore
     def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
