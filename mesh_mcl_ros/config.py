@@ -62,7 +62,8 @@ class PreprocessConfig:
     min_range_m: float = 0.5
     max_range_m: float = 20.0
     #: Random downsample to exactly this many points; fewer are resampled with replacement.
-    num_points: int = 4096
+    #: 2048 in the CPU recipe (issue 9); the paper uses 4096 (config/paper.yaml).
+    num_points: int = 2048
 
 
 @dataclass
@@ -116,26 +117,32 @@ class PoseConfig:
 
 @dataclass
 class ModelConfig:
-    """PointNet++ encoder + transformer MoG decoder (paper Sec. III-B, III-C)."""
+    """PointNet++ encoder + transformer MoG decoder (paper Sec. III-B, III-C).
+
+    The defaults are the CPU recipe of issue 9 (1.73 M parameters: 2048 points, centroids
+    512 / 128 / 32, 16 neighbours per ball, 2 decoder layers), trained in about an hour on two
+    CPU cores; ``config/paper.yaml`` restores the paper's network (2048 / 512 / 64 centroids of
+    4096 points, 4 layers, 3.05 M parameters).
+    """
 
     #: ``decoder`` (the paper's transformer decoder) or ``diffusion`` (Krummenacher et al.).
     head: str = 'decoder'
     #: Adds the confidence head beta and trains with the confidence NLL.
     confidence: bool = True
-    num_points: int = 4096
+    num_points: int = 2048
     #: Set abstraction: centroids, radius (m), neighbours per ball, MLP widths (paper gives the
     #: centroids, radii and output widths; nsample and the inner widths are silent). Balls
     #: take the nsample nearest points within the radius; SA1 uses 8 (halves the cost of the
-    #: largest layer: 1.4 s vs 2.3 s per CPU training step of 16).
-    sa_npoints: list[int] = field(default_factory=lambda: [2048, 512, 64])
+    #: largest layer: 1.4 s vs 2.3 s per CPU training step of 16) in the paper configuration.
+    sa_npoints: list[int] = field(default_factory=lambda: [512, 128, 32])
     sa_radii: list[float] = field(default_factory=lambda: [0.5, 1.0, 2.0])
-    sa_nsamples: list[int] = field(default_factory=lambda: [8, 16, 16])
+    sa_nsamples: list[int] = field(default_factory=lambda: [16, 16, 16])
     sa_mlps: list[list[int]] = field(
         default_factory=lambda: [[32, 64, 128], [128, 128, 256], [256, 256, 256]])
     global_mlp: list[int] = field(default_factory=lambda: [256, 256])
     d_model: int = 256
     num_heads: int = 4
-    num_layers: int = 4
+    num_layers: int = 2
     #: Feed-forward width of the decoder layers (paper: silent; 256 gives 3.05 M parameters
     #: for the plain model, the paper reports 2.9 M; 1024 would give 4.6 M).
     dim_feedforward: int = 256
@@ -166,13 +173,73 @@ class ModelConfig:
 
 
 @dataclass
-class TrainConfig:
-    """Trainer (paper: Adam, lr 1e-4, batch 16, 512 steps per epoch)."""
+class HeadingConfig:
+    """Heading-canonical observation model (issue 9; beyond the paper, ``model.heading``).
 
-    lr: float = 1e-4
+    ``mode``: ``walls`` (default) -- the network sees scans rotated into the map's yaw and the
+    yaw is searched at run time from the scan's wall directions against the mesh's
+    (``mesh_mcl_ros.model.heading``); ``uniform`` -- the same network, candidates at
+    ``num_uniform`` fixed yaws only (buildings without dominant walls; train it with
+    ``train_jitter_deg`` = 180 / num_uniform); ``off`` -- the paper: sensor-frame scans at any
+    heading, the network learns the invariance.
+    """
+
+    mode: str = 'walls'
+    #: Candidate search: correlation peaks above this share of the highest ...
+    peak_ratio: float = 0.5
+    #: ... at most this many candidate yaws (two per peak; 0: twice the number of the
+    #: building's own wall symmetries, i.e. 4 for a Manhattan building, 6 for a hexagonal
+    #: hall, at most 12) ...
+    max_candidates: int = 0
+    #: ... and this many evenly spaced yaws when a scan shows fewer than ``min_wall_points``
+    #: wall normals (and always in mode ``uniform``).
+    num_uniform: int = 8
+    min_wall_points: int = 50
+    #: Wall normals are estimated on this many of the scan's points (0: all). 768 of 2048
+    #: gave the same accuracy on as-built apartment scans with the evaluation noise (median
+    #: 0.53 deg, 90th percentile 1.1 deg, none off by more than 5 deg) in half the time.
+    normal_points: int = 768
+    #: Training: the canonical scan is rotated by the true yaw plus U(-j, j), j in degrees (the
+    #: wall-based estimate is off by 0.5 deg median, 1.0 deg at the 90th percentile on
+    #: as-built apartment scans with the evaluation noise model).
+    train_jitter_deg: float = 3.0
+    #: Training: this share of every batch (after the confidence warm-up) is rotated to a
+    #: wrong heading, and the confidence head is trained to say beta = 0 for it
+    #: (-log(1 - beta)); half of them at k x 90 deg, half at a uniform wrong yaw.
+    negative_fraction: float = 0.25
+    #: Candidates whose weight (the gate beta, re-scored by the map verification when on)
+    #: is below this share of the best candidate's are dropped from the combined MoG (their
+    #: MoG was never trained to mean anything; a narrow one would otherwise win the MAP
+    #: estimate for a 1e-3 weight). 0 keeps every candidate.
+    keep_beta_ratio: float = 0.25
+    #: Map verification of the candidates (``model.verify``; needs the mesh at run time,
+    #: which the node, evaluation and demo have): soft inlier distance tau, metres, points
+    #: scored per hypothesis, and the temperature of the candidate re-weighting
+    #: exp((s - s_max) / T) (scores are mean inlier shares in [0, 1]). ``verify`` off: the
+    #: gate alone picks.
+    verify: bool = True
+    verify_tau_m: float = 0.3
+    verify_points: int = 256
+    verify_temperature: float = 0.05
+    #: Translation-only alignment steps before scoring, and the largest point-to-surface
+    #: distance they use, metres.
+    verify_shift_steps: int = 3
+    verify_max_shift_m: float = 1.0
+    #: Filter: std-dev of the heading kernel that weighs a particle by the candidate nearest
+    #: its own yaw, degrees (0 ignores the particle's heading: positions only, as the paper).
+    yaw_sigma_deg: float = 10.0
+
+
+@dataclass
+class TrainConfig:
+    """Trainer. Defaults: the CPU recipe of issue 9 (AdamW lr 1e-3, cosine, 14 x 500 steps of
+    16 cached scans, about an hour on two CPU cores); ``config/paper.yaml``: the paper's
+    (Adam, lr 1e-4, batch 16, 512 steps per epoch, 500 epochs, scans simulated on the fly)."""
+
+    lr: float = 1e-3
     batch_size: int = 16
-    steps_per_epoch: int = 512
-    epochs: int = 10
+    steps_per_epoch: int = 500
+    epochs: int = 14
     seed: int = 0
     #: DataLoader worker processes simulating scans.
     num_workers: int = 1
@@ -191,7 +258,29 @@ class TrainConfig:
     #: Confidence models train with the plain MoG NLL for at least this many steps and until
     #: its running mean beats the uniform log V, then with the confidence NLL (paper: silent;
     #: without it the gate closes before the MoG learns; 0 disables the warm-up).
-    confidence_warmup_steps: int = 512
+    confidence_warmup_steps: int = 500
+    #: > 0: simulate this many scans once (a ``scan_cache.npz`` in the output folder, reused on
+    #: ``--resume``) and show them again and again with a fresh rotation about z -- the
+    #: grouping indices do not change under it, so a step costs only the network (the CPU
+    #: recipe, issue 9). 0: simulate every batch on the fly in the data workers (the paper).
+    cache_size: int = 20000
+    #: Cached data only: every cached scan is simulated with the noise sigmas multiplied by
+    #: U(1, noise_scale_max) and the dropout probability drawn from U(dropout, dropout_max)
+    #: (domain randomisation; 1 and 0 switch it off).
+    noise_scale_max: float = 2.5
+    dropout_max: float = 0.2
+    #: Learning-rate schedule: ``constant`` (paper) or ``cosine`` (to lr_min_factor x lr at the
+    #: last step, after ``warmup_steps`` of linear warm-up).
+    schedule: str = 'cosine'
+    lr_min_factor: float = 0.05
+    warmup_steps: int = 200
+    #: AdamW decoupled weight decay (0: Adam, the paper).
+    weight_decay: float = 0.01
+    #: Confidence models: ``joint`` -- Eq. 3 trains MoG and gate together (the paper);
+    #: ``detached`` -- Eq. 2 trains the MoG, Eq. 3 on the detached MoG density the gate
+    #: (``DecoderNetwork.loss_grouped``: with wrong-heading negatives, ``joint`` closed the
+    #: gate for good on the apartment).
+    gate_loss: str = 'detached'
 
 
 @dataclass
@@ -221,6 +310,9 @@ class FilterConfig:
     use_confidence: bool = True
     #: Positions of this many random particles are replaced by the MoG means after resampling.
     inject_k: int = 5
+    #: Injected particles also take the yaw of their MoG component when the model predicts
+    #: headings (heading-canonical models; beyond the paper, which injects positions only).
+    inject_heading: bool = True
     dbscan_eps_m: float = 1.0
     dbscan_min_samples: int = 100
     #: Estimate.converged: the largest cluster holds more than this share of the particles ...
@@ -353,6 +445,7 @@ class Config:
     volume: VolumeConfig = field(default_factory=VolumeConfig)
     poses: PoseConfig = field(default_factory=PoseConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    heading: HeadingConfig = field(default_factory=HeadingConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)

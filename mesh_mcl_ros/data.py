@@ -58,6 +58,13 @@ class Scene:
     fingerprint: str
     volume_m3: float
     bounds: np.ndarray
+    #: ``(poses, rng, noise_scale, dropout) -> scans``: :attr:`simulate` with the noise sigmas
+    #: scaled and another dropout probability (domain randomisation of the cached data);
+    #: None: not supported (``simulate`` is used).
+    simulate_noisy: Callable[[np.ndarray, np.random.Generator, float, float], np.ndarray] \
+        | None = None
+    #: The map's wall-direction histogram (``mesh.walls``), for the heading search.
+    wall_histogram: np.ndarray | None = None
 
 
 class SceneSource(Protocol):
@@ -83,15 +90,32 @@ class BuildingSource:
         from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
         from mesh_mcl_ros.mesh import Building
 
+        import dataclasses
+
+        from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+
         building = Building.from_mesh(self.mesh, self.cfg)
-        sim = LidarSimulator(building.mesh_map, get_pattern(self.cfg.sensor), self.cfg.noise)
+        pattern = get_pattern(self.cfg.sensor)
+        noise = self.cfg.noise
+        sim = LidarSimulator(building.mesh_map, pattern, noise)
         pre = self.cfg.preprocess
+
+        def simulate_noisy(poses: np.ndarray, rng: np.random.Generator, scale: float,
+                           dropout: float) -> np.ndarray:
+            varied = dataclasses.replace(
+                noise, direction_sigma_deg=noise.direction_sigma_deg * scale,
+                range_sigma_m=noise.range_sigma_m * scale, dropout_prob=dropout)
+            return LidarSimulator(building.mesh_map, pattern, varied).scan_batch(poses, rng, pre)
+
         return Scene(
             sample_poses=building.sampler.sample,
             simulate=lambda poses, rng: sim.scan_batch(poses, rng, pre),
             fingerprint=building.mesh_map.fingerprint,
             volume_m3=float(building.volume_m3),
-            bounds=np.asarray(building.mesh_map.bounds, dtype=np.float64))
+            bounds=np.asarray(building.mesh_map.bounds, dtype=np.float64),
+            simulate_noisy=simulate_noisy,
+            wall_histogram=mesh_wall_histogram(building.mesh_map.vertices,
+                                               building.mesh_map.faces))
 
 
 def batch_rng(seed: int, rank: int, epoch: int, step: int) -> np.random.Generator:

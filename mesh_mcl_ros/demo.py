@@ -273,7 +273,7 @@ def load_model(path: Path, scene: DemoScene, cfg: Config, seed: int,
     from mesh_mcl_ros.model import ObservationModel
 
     model = ObservationModel.load(path, mesh_fingerprint=scene.building.mesh_map.fingerprint,
-                                  seed=seed)
+                                  seed=seed, mesh_map=scene.building.mesh_map)
     trained = getattr(model, 'config', None)
     if trained is not None:
         cfg.preprocess = dataclasses.replace(trained.preprocess)
@@ -388,6 +388,8 @@ class UpdateRecord:
     converged: bool
     n_eff: float
     model_latency_ms: float
+    #: |estimated - true| yaw, degrees (the heading the filter reports).
+    heading_error_deg: float = float('nan')
     particles: Optional[np.ndarray] = field(default=None, repr=False)
     means: Optional[np.ndarray] = field(default=None, repr=False)
 
@@ -413,9 +415,13 @@ def make_record(update: NodeUpdate, gt_stamps_s: np.ndarray, gt_poses: np.ndarra
     stamp_s = update.stamp_ns / 1e9
     truth = interpolate_truth(np.array([stamp_s]), gt_stamps_s, gt_poses)[0]
     pos = np.asarray(update.pose[:3], dtype=np.float64)
+    true_yaw = float(np.interp(stamp_s, np.asarray(gt_stamps_s, np.float64),
+                               np.unwrap(geometry.yaw_of(gt_poses[:, 3:]))))
+    yaw = float(geometry.yaw_of(update.pose[3:]))
+    heading_error = abs(float(np.angle(np.exp(1j * (yaw - true_yaw)))))
     return UpdateRecord(
         index=update.index, t_s=(update.stamp_ns - start_ns) / 1e9, stamp_ns=update.stamp_ns,
-        position=pos, yaw=float(geometry.yaw_of(update.pose[3:])), truth=truth,
+        position=pos, yaw=yaw, truth=truth, heading_error_deg=float(np.degrees(heading_error)),
         error_m=float(np.linalg.norm(pos - truth)), beta=_value(update.values, 'beta'),
         clusters=int(_value(update.values, 'clusters', 0)),
         converged=update.values.get('converged') == 'true',
@@ -466,6 +472,11 @@ def summarize(records: list[UpdateRecord], fix_radius_m: float = FIX_RADIUS_M,
         key = recall_key(r)
         out[f'{key}_after_fix'] = after[key] if after else None
     out['mean_error_after_fix_m'] = after['mean_error_m'] if after else None
+    heading = np.array([r.heading_error_deg for r in records])
+    out['median_heading_error_after_fix_deg'] = (
+        float(np.nanmedian(heading[first:])) if first is not None else None)
+    out['heading_within_10deg_after_fix'] = (
+        float(np.mean(heading[first:] <= 10.0)) if first is not None else None)
     return out
 
 
@@ -507,6 +518,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         f'overall {pct(s["recall@0.5_overall"])}',
         f'  mean error {m(s["mean_error_m"], " m")} (after first fix '
         f'{m(s["mean_error_after_fix_m"], " m")}), final error {m(s["final_error_m"], " m")}',
+        f'  heading error after first fix: median '
+        f'{m(s.get("median_heading_error_after_fix_deg"), " deg")}, within 10 deg '
+        f'{pct(s.get("heading_within_10deg_after_fix"))}',
         f'  pictures and summary.json in {s["out"]}',
     ])
 

@@ -439,7 +439,8 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
             raise ConfigError('parameter node.model_file is empty; set it to an exported '
                               'model file (mesh-mcl export)')
         source = ObservationModel.load(config.node.model_file,
-                                       mesh_fingerprint=building.mesh_map.fingerprint)
+                                       mesh_fingerprint=building.mesh_map.fingerprint,
+                                       mesh_map=building.mesh_map)
         # the model file carries the preprocessing it was trained with; use it
         trained = getattr(source, 'config', None)
         if trained is not None and trained.preprocess != config.preprocess:

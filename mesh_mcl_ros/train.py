@@ -50,7 +50,10 @@ from tqdm import tqdm
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.data import SceneSource, SimulatedScans, validation_batches
 from mesh_mcl_ros.errors import ConfigError, ModelFileError
+from mesh_mcl_ros.geometry import yaw_of
+from mesh_mcl_ros.model.candidates import prune, run_candidates
 from mesh_mcl_ros.model.export import build_metadata, export_model
+from mesh_mcl_ros.model.heading import heading_candidates, wrap
 from mesh_mcl_ros.model.mog import MoG
 from mesh_mcl_ros.model.network import build_model, count_parameters
 from mesh_mcl_ros.model.precision import autocast, resolve_precision
@@ -69,6 +72,10 @@ VAL_RADII_M = (2.0, 1.0, 0.5)
 VAL_TORCH_SEED = 12345
 #: Decay of the running mean of the warm-up NLL (about the last 50 steps).
 WARMUP_EMA_DECAY = 0.98
+#: Values of ``train.schedule`` and ``heading.mode``.
+SCHEDULES = ('constant', 'cosine')
+GATE_LOSSES = ('detached', 'joint')
+HEADING_MODES = ('walls', 'uniform', 'off')
 
 
 @dataclass
@@ -84,15 +91,31 @@ class TrainResult:
 class TrainStep(nn.Module):
     """Loss of one batch as a module's ``forward`` (what DDP wraps)."""
 
-    def __init__(self, net: nn.Module, volume_m3: float) -> None:
+    def __init__(self, net: nn.Module, volume_m3: float, detach_gate: bool = False) -> None:
         super().__init__()
         self.net = net
         self.volume_m3 = float(volume_m3)
+        self.detach_gate = bool(detach_gate)
 
     def forward(self, points: torch.Tensor, fps: list[torch.Tensor], ball: list[torch.Tensor],
-                gt: torch.Tensor, use_confidence: bool = True) -> torch.Tensor:
+                gt: torch.Tensor, use_confidence: bool = True,
+                negative: torch.Tensor | None = None) -> torch.Tensor:
         return self.net.loss_grouped(points, fps, ball, gt, self.volume_m3,
-                                     use_confidence).mean()
+                                     use_confidence, negative, self.detach_gate).mean()
+
+
+def learning_rate(tc, step: int) -> float:
+    """Learning rate of optimiser step ``step`` (0-based) under ``train.schedule``: constant
+    (the paper), or linear warm-up over ``train.warmup_steps`` then cosine decay to
+    ``lr_min_factor x lr`` at the last step."""
+    if step < tc.warmup_steps:
+        return tc.lr * (step + 1) / tc.warmup_steps
+    if tc.schedule == 'constant':
+        return tc.lr
+    total = max(tc.epochs * tc.steps_per_epoch - tc.warmup_steps, 1)
+    t = min(max(step - tc.warmup_steps, 0) / total, 1.0)
+    floor = tc.lr * tc.lr_min_factor
+    return floor + (tc.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
 def training_threads(requested: int, num_workers: int) -> int:
@@ -143,6 +166,20 @@ class Trainer:
         if tc.batch_size < 1 or tc.steps_per_epoch < 1 or tc.epochs < 0 or tc.lr <= 0:
             raise ConfigError('train needs batch_size >= 1, steps_per_epoch >= 1, epochs >= 0 '
                               'and lr > 0')
+        if tc.gate_loss not in GATE_LOSSES:
+            raise ConfigError(f'train.gate_loss must be one of {GATE_LOSSES}, got '
+                              f'"{tc.gate_loss}"')
+        if tc.schedule not in SCHEDULES:
+            raise ConfigError(f'train.schedule must be one of {SCHEDULES}, got "{tc.schedule}"')
+        if cfg.heading.mode not in HEADING_MODES:
+            raise ConfigError(f'heading.mode must be one of {HEADING_MODES}, got '
+                              f'"{cfg.heading.mode}"')
+        if tc.cache_size < 0 or tc.weight_decay < 0 or tc.warmup_steps < 0:
+            raise ConfigError('train.cache_size, weight_decay and warmup_steps must be >= 0')
+        if cfg.heading.mode != 'off' and tc.cache_size == 0:
+            raise ConfigError('heading.mode walls/uniform trains on map-aligned scans, which '
+                              'the cached data pipeline makes: set train.cache_size > 0 (e.g. '
+                              '20000) or heading.mode=off (the paper)')
 
     # ------------------------------------------------------------------ set-up
     def _setup_distributed(self) -> None:
@@ -165,13 +202,19 @@ class Trainer:
         center, scale = normalization_of(self.scene.bounds)
         self.net.set_normalization(torch.as_tensor(center), scale)
         self.net.to(self.device)
-        self.step_module: nn.Module = TrainStep(self.net, self.scene.volume_m3)
+        self.step_module: nn.Module = TrainStep(self.net, self.scene.volume_m3,
+                                                cfg.train.gate_loss == 'detached')
         if self.world > 1:
             self.step_module = nn.parallel.DistributedDataParallel(
                 self.step_module, device_ids=[self.device.index] if self.device.type == 'cuda'
                 else None)
         fused = self.device.type in ('cpu', 'cuda')
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.train.lr, fused=fused)
+        if cfg.train.weight_decay > 0:
+            self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.train.lr,
+                                               weight_decay=cfg.train.weight_decay, fused=fused)
+        else:
+            self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.train.lr,
+                                              fused=fused)
         self.precision = resolve_precision(cfg.train.precision, self.device)
         self.history: list[dict] = []
         self.start_epoch = 0
@@ -199,6 +242,8 @@ class Trainer:
             'config': self.cfg.to_dict(),
             'mesh_fingerprint': self.scene.fingerprint,
             'volume_m3': self.scene.volume_m3,
+            'wall_histogram': torch.as_tensor(
+                self._wall_histogram() if self._wall_histogram() is not None else []),
         }
         path = self._checkpoint_path()
         tmp = path.with_name(path.name + '.tmp')
@@ -214,7 +259,7 @@ class Trainer:
                 f'({self.scene.fingerprint[:16]}...); resume with the same --mesh or use a new '
                 '--out folder')
         saved = Config.from_dict(state['config'])
-        if saved.model != self.cfg.model:
+        if saved.model != self.cfg.model or saved.heading != self.cfg.heading:
             raise ModelFileError(f'{self._checkpoint_path()} was trained with another model '
                                  'config; resume with the same --config/--set model.* values '
                                  'or use a new --out folder')
@@ -243,13 +288,38 @@ class Trainer:
     def setup(self) -> None:
         """Threads, process group, scene, network, optimizer (what :meth:`run` does first;
         :meth:`run` restores the thread count at the end)."""
-        torch.set_num_threads(training_threads(self.cfg.train.torch_threads,
-                                               self.cfg.train.num_workers))
+        tc = self.cfg.train
+        workers = 0 if tc.cache_size > 0 else tc.num_workers  # cached: no data workers
+        torch.set_num_threads(training_threads(tc.torch_threads, workers))
         self._setup_distributed()
         self._build()
 
-    def make_loader(self) -> DataLoader:
-        """The DataLoader of training batches from ``self.start_epoch`` on (spawned workers)."""
+    def make_loader(self):
+        """The iterator of training batches from ``self.start_epoch`` on: a DataLoader with
+        spawned simulation workers, or batches drawn from the scan cache
+        (``train.cache_size > 0``, :mod:`mesh_mcl_ros.cached_data`)."""
+        tc = self.cfg.train
+        if tc.cache_size > 0:
+            return self._cached_batches()
+        return self._simulated_loader()
+
+    def _cached_batches(self):
+        from mesh_mcl_ros.cached_data import CACHE_NAME, CachedBatches, load_or_build_cache
+
+        cache = load_or_build_cache(self.out_dir / CACHE_NAME, self.scene, self.cfg,
+                                    self.progress and self.rank == 0)
+        batches = CachedBatches(cache, self.cfg)
+        tc = self.cfg.train
+        negatives_possible = self.cfg.model.head == 'decoder' and self.cfg.model.confidence
+        g = 0
+        while True:
+            epoch = self.start_epoch + g // tc.steps_per_epoch
+            step = g % tc.steps_per_epoch
+            yield batches.batch(epoch, step, negatives_possible and self.confidence_on,
+                                self.rank)
+            g += 1
+
+    def _simulated_loader(self) -> DataLoader:
         tc = self.cfg.train
         dataset = SimulatedScans(self.source, self.cfg, start_epoch=self.start_epoch,
                                  rank=self.rank)
@@ -272,6 +342,10 @@ class Trainer:
         tc = self.cfg.train
         val = validation_batches(self.scene, self.cfg) if lead and tc.val_size > 0 else []
         batches = iter(self.make_loader())
+        total_steps = tc.epochs * tc.steps_per_epoch
+        self.bar = tqdm(total=total_steps, initial=self.start_epoch * tc.steps_per_epoch,
+                        desc='training', unit='step', file=sys.stderr, dynamic_ncols=True,
+                        disable=not (self.progress and lead))
         try:
             for epoch in range(self.start_epoch, tc.epochs):
                 t0 = time.perf_counter()
@@ -293,6 +367,7 @@ class Trainer:
                 if self.world > 1:
                     dist.barrier()
         finally:
+            self.bar.close()
             shutdown = getattr(batches, '_shutdown_workers', None)
             if shutdown is not None:
                 shutdown()
@@ -307,20 +382,24 @@ class Trainer:
         tc = self.cfg.train
         self.step_module.train()
         total = 0.0
-        bar = tqdm(range(tc.steps_per_epoch), desc=f'epoch {epoch + 1}/{tc.epochs}',
-                   file=sys.stderr, disable=not (self.progress and self.rank == 0),
-                   dynamic_ncols=True, leave=False)
-        for step in bar:
+        bar = getattr(self, 'bar', None)
+        if bar is not None:
+            bar.set_description(f'epoch {epoch + 1}/{tc.epochs}')
+        for step in range(tc.steps_per_epoch):
             batch = next(batches)
             if batch['epoch'] != epoch or batch['step'] != step:
                 raise RuntimeError(f'data stream out of step: expected epoch {epoch} step '
                                    f'{step}, got {batch["epoch"]} {batch["step"]}')
+            global_step = epoch * tc.steps_per_epoch + step
+            for group in self.optimizer.param_groups:
+                group['lr'] = learning_rate(tc, global_step)
             value = self.train_step(batch, self.confidence_on)
             if not self.confidence_on:
-                self._update_warmup(value, epoch * tc.steps_per_epoch + step + 1)
+                self._update_warmup(value, global_step + 1)
             total += value
-            bar.set_postfix(loss=f'{value:.3f}')
-        bar.close()
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f'{value:.3f}', lr=f'{learning_rate(tc, global_step):.1e}')
         return total / tc.steps_per_epoch
 
     def _update_warmup(self, nll: float, steps_done: int) -> None:
@@ -347,8 +426,11 @@ class Trainer:
         fps = [f.to(dev, non_blocking=True) for f in batch['fps']]
         ball = [b.to(dev, non_blocking=True) for b in batch['ball']]
         gt = batch['gt'].to(dev, non_blocking=True)
+        negative = batch.get('negative')
+        if negative is not None:
+            negative = negative.to(dev) if bool(negative.any()) else None
         with autocast(self.precision, dev):
-            loss = self.step_module(points, fps, ball, gt, use_confidence)
+            loss = self.step_module(points, fps, ball, gt, use_confidence, negative)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.train.grad_clip > 0:
@@ -363,27 +445,58 @@ class Trainer:
     # ------------------------------------------------------------------ validation / output
     @torch.no_grad()
     def validate(self, val: list[dict]) -> dict:
-        """Place-recognition recall of the MAP estimate on the validation batches."""
+        """Place-recognition recall of the MAP estimate on the validation batches (heading
+        modes: through the run-time heading search and candidate combination, and the
+        share of scans whose MAP component carries the right heading, within 10 degrees)."""
         if not val:
             return {}
         self.net.eval()
-        errors = []
+        errors, heading_ok = [], []
         devices = [self.device.index or 0] if self.device.type == 'cuda' else []
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(VAL_TORCH_SEED)
             for batch in val:
-                with autocast(self.precision, self.device):
-                    out = self.net.forward_grouped(
-                        batch['points'].to(self.device),
-                        [f.to(self.device) for f in batch['fps']],
-                        [b.to(self.device) for b in batch['ball']])
-                means, sigmas, weights, beta = (t.float().cpu().numpy() for t in out)
+                if self.cfg.heading.mode == 'off':
+                    mogs = self._val_plain(batch)
+                else:
+                    mogs = self._val_heading(batch)
                 gt = batch['gt'].numpy()
-                for i in range(len(gt)):
-                    est = MoG(means[i], sigmas[i], weights[i]).map_estimate()
-                    errors.append(float(np.linalg.norm(est - gt[i])))
+                yaw = yaw_of(batch['poses'].numpy()[:, 3:])
+                for i, mog in enumerate(mogs):
+                    errors.append(float(np.linalg.norm(mog.map_estimate() - gt[i])))
+                    h = mog.heading_estimate()
+                    if h is not None:
+                        heading_ok.append(abs(float(wrap(h - yaw[i]))) < math.radians(10.0))
         self.net.train()
-        return {f'val_{k}': v for k, v in recall_summary(np.asarray(errors)).items()}
+        out = {f'val_{k}': v for k, v in recall_summary(np.asarray(errors)).items()}
+        if heading_ok:
+            out['val_heading_ok'] = float(np.mean(heading_ok))
+        return out
+
+    def _val_plain(self, batch: dict) -> list[MoG]:
+        with autocast(self.precision, self.device):
+            out = self.net.forward_grouped(batch['points'].to(self.device),
+                                           [f.to(self.device) for f in batch['fps']],
+                                           [b.to(self.device) for b in batch['ball']])
+        means, sigmas, weights, beta = (t.float().cpu().numpy() for t in out)
+        return [MoG(means[i], sigmas[i], weights[i]) for i in range(len(means))]
+
+    def _val_heading(self, batch: dict) -> list[MoG]:
+        hc = self.cfg.heading
+        points = batch['points'].numpy()
+        groups = [([f[i].numpy() for f in batch['fps']], [b[i].numpy() for b in batch['ball']])
+                  for i in range(len(points))]
+        yaws = [heading_candidates(p, self.scene.wall_histogram, hc) for p in points]
+
+        def embed(pts, fps, ball):
+            with autocast(self.precision, self.device):
+                return self.net.embed_grouped(pts, fps, ball)
+
+        mogs = run_candidates(embed, lambda e: self.net.head_outputs(e.float()), points,
+                              groups, yaws, math.radians(hc.yaw_sigma_deg),
+                              self.cfg.model.confidence and self.cfg.model.head == 'decoder',
+                              self.device)
+        return [prune(m, hc.keep_beta_ratio) for m in mogs]
 
     def _write_logs(self) -> None:
         if not self.history:
@@ -404,7 +517,11 @@ class Trainer:
         training = {'epochs': len(self.history), 'steps_per_epoch': self.cfg.train.steps_per_epoch,
                     **{k: v for k, v in last.items() if k.startswith('val_')}}
         return build_metadata(self.cfg, self.scene.fingerprint, self.scene.volume_m3,
-                              center.tolist(), scale, training)
+                              center.tolist(), scale, training, self._wall_histogram())
+
+    def _wall_histogram(self):
+        h = getattr(self.scene, 'wall_histogram', None)
+        return None if h is None else np.asarray(h, dtype=np.float64)
 
     def export(self, path: str | Path) -> Path:
         """Write the TorchScript model file."""
@@ -476,6 +593,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     last = history[-1] if history else {}
     training = {'epochs': int(state['epoch']), 'steps_per_epoch': cfg.train.steps_per_epoch,
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
+    hist = state.get('wall_histogram')
+    hist = None if hist is None or len(hist) == 0 else hist.numpy()
     meta = build_metadata(cfg, state['mesh_fingerprint'], float(state['volume_m3']),
-                          net.center.tolist(), float(net.scale.item()), training)
+                          net.center.tolist(), float(net.scale.item()), training, hist)
     return export_model(net, out, meta)

@@ -211,7 +211,10 @@ def _export_tiny(path, mesh_map, confidence: bool):
     center = mesh_map.bounds.mean(axis=0)
     scale = float(np.ptp(mesh_map.bounds, axis=0).max() / 2)
     net.set_normalization(torch.as_tensor(center), scale)
-    meta = build_metadata(cfg, mesh_map.fingerprint, 300.0, list(center), scale)
+    from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+
+    meta = build_metadata(cfg, mesh_map.fingerprint, 300.0, list(center), scale, None,
+                          mesh_wall_histogram(mesh_map.vertices, mesh_map.faces))
     return export_model(net.eval(), path, meta)
 
 
@@ -227,7 +230,9 @@ def test_factory_loads_an_exported_model(small_building, tmp_path):
     scan = sim.scan(building.sampler.sample(1, np.random.default_rng(1))[0],
                     np.random.default_rng(2), cfg.preprocess)
     mog = model.predict(scan)
-    assert mog.means.shape == (5, 3) and 0.0 <= mog.beta <= 1.0
+    # five components per candidate heading (4 for the Manhattan building)
+    assert mog.means.shape == (20, 3) and 0.0 <= mog.beta <= 1.0
+    assert mog.yaws is not None and len(np.unique(np.round(mog.yaws, 6))) == 4
     assert isinstance(model, ObservationSource)
 
     class Elsewhere:

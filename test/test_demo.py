@@ -97,9 +97,10 @@ def test_quick_demo_with_the_shipped_model_converges(tmp_path, capsys):
     _check_pictures(tmp_path)
 
 
-def _tiny_model(path, fingerprint: str):
+def _tiny_model(path, fingerprint: str, walls=None):
     """An untrained tiny exported decoder for ``fingerprint`` (scripting takes seconds);
-    its config asks for 256-point preprocessing."""
+    its config asks for 256-point preprocessing; a heading-canonical model searching the
+    headings of the wall histogram ``walls`` (None: the uniform fallback)."""
     import torch
 
     from mesh_mcl_ros.config import Config
@@ -113,7 +114,8 @@ def _tiny_model(path, fingerprint: str):
     torch.manual_seed(0)
     net = build_model(cfg.model).eval()
     net.set_normalization(torch.tensor([9.0, 7.0, 2.0]), 8.0)
-    meta = build_metadata(cfg, fingerprint, 1000.0, net.center.tolist(), float(net.scale), {})
+    meta = build_metadata(cfg, fingerprint, 1000.0, net.center.tolist(), float(net.scale), {},
+                          walls)
     return export_model(net, path, meta)
 
 
@@ -121,18 +123,23 @@ def test_demo_runs_a_model_file_through_the_node(tmp_path):
     from mesh_mcl_ros.mesh import MeshMap
     from mesh_mcl_ros.worlds import build_world
 
+    from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+
     world = build_world(demo.DEFAULT_WORLD, demo.WORLD_SEED)
     fingerprint = MeshMap.from_trimesh(world).fingerprint
-    model = _tiny_model(tmp_path / 'tiny.pt', fingerprint)
+    model = _tiny_model(tmp_path / 'tiny.pt', fingerprint,
+                        mesh_wall_histogram(world.vertices, world.faces))
     out = tmp_path / 'run'
     stdout = io.StringIO()
     result = demo.run_demo(demo.DemoOptions(model=str(model), out=out, duration_s=6.0,
                                             quick=True), stdout=stdout)
     s = result.summary
     assert s['source'] == f'model {model}' and s['updates'] >= 5
-    # the model's preprocessing reached the node, its 3 hypotheses came through the topics
+    # the model's preprocessing reached the node; its 3 hypotheses per kept heading candidate
+    # (4 for the Manhattan apartment) came through the topics
     assert yaml.safe_load((out / 'config.yaml').read_text())['preprocess']['num_points'] == 256
-    assert all(r.means is not None and len(r.means) == 3 for r in result.records)
+    assert all(r.means is not None and len(r.means) in (3, 6, 9, 12) for r in result.records)
+    assert any(len(r.means) > 3 for r in result.records)
     assert all(0.0 < r.beta < 1.0 for r in result.records)
     _check_pictures(out)
     # a model of another mesh is refused before anything is simulated

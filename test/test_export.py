@@ -20,10 +20,13 @@ from test_model import tiny_model_config
 FINGERPRINT = 'ab' * 32
 
 
-def trained_like(head: str = 'decoder', confidence: bool = True, seed: int = 0):
-    """A tiny network with non-trivial BatchNorm statistics, and its config."""
+def trained_like(head: str = 'decoder', confidence: bool = True, seed: int = 0,
+                 heading: str = 'off'):
+    """A tiny network with non-trivial BatchNorm statistics, and its config (a sensor-frame
+    model, the paper's, unless ``heading`` names a heading-canonical mode)."""
     cfg = Config()
     cfg.model = tiny_model_config(head=head, confidence=confidence)
+    cfg.heading.mode = heading
     torch.manual_seed(seed)
     net = build_model(cfg.model)
     net.set_normalization(torch.tensor([3.0, 2.0, 1.0]), 4.0)
@@ -133,6 +136,46 @@ def test_observation_model_predicts_a_mog(exported):
     assert len(batch) == 2 and batch[1].means.shape == (3, 3)
     bf16 = ObservationModel.load(path, precision='bf16').predict(cloud)
     assert np.abs(bf16.means - mog.means).max() < 0.5  # bf16 autocast stays close
+
+
+def test_heading_model_runs_every_candidate_through_the_network(tmp_path):
+    from mesh_mcl_ros.mesh.walls import direction_histogram
+    from mesh_mcl_ros.model.heading import canonicalize
+
+    net, cfg = trained_like(heading='walls')
+    walls = direction_histogram(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    meta = build_metadata(cfg, FINGERPRINT, 123.0, net.center.tolist(), float(net.scale), {},
+                          walls)
+    path = export_model(net, tmp_path / 'heading.pt', meta)
+    model = ObservationModel.load(path, precision='fp32')
+    assert model.heading_mode == 'walls'
+    np.testing.assert_allclose(model.wall_histogram, walls)
+    # a box room's scan: walls at 0 / 90 deg in the map, sensor turned by 0.4 rad
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-1, 1, (3000, 2))
+    side = rng.integers(0, 4, 3000)
+    world = np.stack([np.where(side == 0, 3.0, np.where(side == 1, -3.0, 6 * u[:, 0])),
+                      np.where(side == 2, 2.0, np.where(side == 3, -2.0, 4 * u[:, 0])),
+                      1.2 * u[:, 1]], axis=1)
+    c, s_ = np.cos(0.4), np.sin(0.4)
+    sensor = (world @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])).astype(np.float32)
+    mog = model.predict(sensor)
+    k = cfg.model.num_hypotheses
+    assert mog.yaws is not None and mog.num_components == 4 * k
+    yaws = mog.yaws[::k]
+    assert np.degrees(np.abs(np.angle(np.exp(1j * (yaws - 0.4)))).min()) < 2.0
+    # each candidate's components are the eager network on the canonicalised scan
+    prepared = ObservationModel(model.module, model.metadata, precision='fp32',
+                                seed=0).prepare(sensor)
+    fps, ball = grouping.group_cloud(prepared, cfg.model.sa_npoints, cfg.model.sa_radii,
+                                     cfg.model.sa_nsamples)
+    rotated = torch.from_numpy(canonicalize(prepared, yaws))
+    with torch.no_grad():
+        ref = net.forward_grouped(rotated, [torch.from_numpy(f)[None].expand(4, -1)
+                                            for f in fps],
+                                  [torch.from_numpy(b)[None].expand(4, -1, -1) for b in ball])
+    np.testing.assert_allclose(mog.means, ref[0].reshape(-1, 3).numpy(), rtol=1e-4, atol=1e-4)
+    assert mog.beta == pytest.approx(float(ref[3].max()), abs=1e-5)
 
 
 def test_load_refuses_another_mesh(exported):

@@ -6,6 +6,7 @@ import numpy as np
 import trimesh
 
 from mesh_mcl_ros.cli import main
+from mesh_mcl_ros.config import Config
 
 
 def box(lo, hi):
@@ -31,7 +32,8 @@ def test_simulate_command_on_a_mesh_file(tmp_path, capsys):
     # 7.6 m x 5.6 m inside: voxel centres x 0.5..7.5 (8), y 0.5..5.5 (6); z 0.5..2.5 below
     # the 2.7 m ceiling (3) and 3.5..5.5 above the 3 m floor (3): 8 * 6 * 6 = 288 m^3.
     assert summary['volume_m3'] == 288.0
-    assert summary['points_per_scan'] == 4096 and len(summary['scans']) == 3
+    assert summary['points_per_scan'] == Config().preprocess.num_points
+    assert len(summary['scans']) == 3
     for s in summary['scans']:
         x, y, z = s['pose'][:3]
         assert 0.2 < x < 7.8 and 0.2 < y < 5.8

@@ -88,20 +88,23 @@ def test_scan_batch_gives_exactly_num_points(room, rng):
     sim = LidarSimulator(room, get_pattern(SensorConfig()), NoiseConfig())
     poses = np.stack([pose(2.0, 2.0, 1.0), pose(7.0, 5.0, 1.5, 2.0), pose(5, 4, 0.6, -1.0)])
     scans = sim.scan_batch(poses, rng, pre)
-    assert scans.shape == (3, 4096, 3) and scans.dtype == np.float32
+    n = pre.num_points
+    assert scans.shape == (3, n, 3) and scans.dtype == np.float32
     for s in scans:
         r = np.linalg.norm(s, axis=1)
         assert r.min() >= 0.5 and r.max() <= 20.0
-        assert len(np.unique(s, axis=0)) == 4096  # 11,520 rays: no duplicates needed
+        assert len(np.unique(s, axis=0)) == n  # 11,520 rays: no duplicates needed
     one = sim.scan(poses[0], rng, pre)
-    assert one.shape == (4096, 3)
+    assert one.shape == (n, 3)
+    paper = sim.scan_batch(poses, rng, PreprocessConfig(num_points=4096))
+    assert all(len(np.unique(s, axis=0)) == 4096 for s in paper)
 
 
 def test_few_points_are_resampled_with_replacement(room, rng):
     sim = LidarSimulator(room, custom([-10.0, 0.0, 10.0], 100), NO_NOISE)
     raw = sim.raw(pose(5.0, 4.0, 1.5), rng)
     scan = sim.scan(pose(5.0, 4.0, 1.5), rng, PreprocessConfig())
-    assert scan.shape == (4096, 3)
+    assert scan.shape == (PreprocessConfig().num_points, 3)
     uniq = np.unique(scan, axis=0)
     assert len(uniq) == len(raw) == 300  # every valid point kept at least once
     d = np.abs(uniq[:, None, :] - raw[None, :, :]).sum(axis=2).min(axis=1)

@@ -9,6 +9,7 @@ import pytest
 from scipy.stats import multivariate_normal
 import torch
 
+from conftest import REPO
 from mesh_mcl_ros.config import Config, ModelConfig
 from mesh_mcl_ros.errors import ConfigError, InputError
 from mesh_mcl_ros.model import grouping, MoG
@@ -138,7 +139,10 @@ def test_default_decoder_size_and_output_shapes():
     cfg = Config().model
     plain = build_model(ModelConfig(**{**cfg.__dict__, 'confidence': False}))
     n = count_parameters(plain)
-    assert 0.8 * 2.9e6 <= n <= 1.2 * 2.9e6, n
+    assert 1.6e6 <= n <= 1.9e6, n            # the CPU recipe (issue 9): 1.73 M
+    paper = Config.load(REPO / 'config' / 'paper.yaml').model
+    n = count_parameters(build_model(ModelConfig(**{**paper.__dict__, 'confidence': False})))
+    assert 0.8 * 2.9e6 <= n <= 1.2 * 2.9e6, n  # the paper's 2.9 M
     net = build_model(cfg).eval()
     net.set_normalization(torch.tensor([5.0, 3.0, 1.0]), 10.0)
     rng = np.random.default_rng(0)

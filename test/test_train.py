@@ -13,7 +13,8 @@ import torch.multiprocessing as mp
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.data import make_batch, Scene, SimulatedScans
 from mesh_mcl_ros.errors import ModelFileError
-from mesh_mcl_ros.geometry import quat_from_yaw, rotation
+from mesh_mcl_ros.geometry import quat_from_yaw, rotation, yaw_of
+from mesh_mcl_ros.mesh.walls import direction_histogram
 from mesh_mcl_ros.model.observation import ObservationModel
 from mesh_mcl_ros.train import read_checkpoint, Trainer, export_checkpoint
 from test_model import tiny_model_config
@@ -42,8 +43,10 @@ class BoxRoomSource:
         self.fingerprint = fingerprint
 
     def build(self) -> Scene:
+        walls = direction_histogram(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
         return Scene(self.sample, self.simulate, self.fingerprint,
-                     float(np.prod(self.size)), np.stack([np.zeros(3), self.size]))
+                     float(np.prod(self.size)), np.stack([np.zeros(3), self.size]),
+                     wall_histogram=walls)
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         out = []
@@ -95,6 +98,15 @@ def tiny_config(**train) -> Config:
     cfg.train.precision = 'fp32'
     cfg.train.torch_threads = 1  # the CI machine's 2 cores are shared: no OpenMP spinning
     cfg.train.confidence_warmup_steps = 0
+    # the paper's recipe (sensor-frame scans simulated on the fly, Adam, constant lr); the
+    # CPU recipe is heading_config() below
+    cfg.heading.mode = 'off'
+    cfg.train.cache_size = 0
+    cfg.train.schedule = 'constant'
+    cfg.train.warmup_steps = 0
+    cfg.train.weight_decay = 0.0
+    cfg.train.noise_scale_max = 1.0
+    cfg.train.dropout_max = 0.0
     for k, v in train.items():
         setattr(cfg.train, k, v)
     return cfg
@@ -147,6 +159,58 @@ def test_training_lowers_the_loss_and_exports(tmp_path):
     mogs = model.predict_batch(list(scene.simulate(poses, rng)))
     err = [np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(mogs, poses)]
     assert np.mean(err) < 1.5, err
+
+
+def box_room_map():
+    """The stub room as a mesh (room box + pillar), for the map verification."""
+    import trimesh
+
+    from mesh_mcl_ros.mesh.scene import MeshMap
+
+    room = trimesh.creation.box(extents=BoxRoomSource.size)
+    room.apply_translation(BoxRoomSource.size / 2)
+    lo, hi = BoxRoomSource.pillar
+    pillar = trimesh.creation.box(extents=hi - lo)
+    pillar.apply_translation((lo + hi) / 2)
+    return MeshMap.from_trimesh(trimesh.util.concatenate([room, pillar]))
+
+
+def test_cpu_recipe_localises_scans_at_any_heading(tmp_path):
+    # The heading-canonical recipe (issue 9): cached scans at random headings, shown
+    # map-aligned; the exported file searches the heading, the map verification picks it.
+    cfg = tiny_config(steps_per_epoch=50, epochs=4, precision='auto', val_size=32,
+                      cache_size=400, confidence_warmup_steps=50)
+    cfg.model.sa_npoints = [128, 64, 32]
+    cfg.heading.mode = 'walls'
+    src = BoxRoomSource(random_yaw=True)
+    result = Trainer(cfg, tmp_path, src, progress=False).run()
+    last = result.history[-1]
+    assert (tmp_path / 'scan_cache.npz').is_file()
+    assert last['confidence_loss'] == 1            # the gate was trained, negatives included
+    assert 'val_heading_ok' in last
+    scene = src.build()
+    rng = np.random.default_rng(9)
+    poses = scene.sample_poses(24, rng)
+    scans = list(scene.simulate(poses, rng))
+    truth = [np.array([yaw_of(p[3:])]) for p in poses]
+    model = ObservationModel.load(tmp_path / 'model.pt', mesh_fingerprint=src.fingerprint,
+                                  mesh_map=box_room_map())
+    assert model.heading_mode == 'walls'
+    # at the true heading the network localises the map-aligned scan (the canonical task) ...
+    known = model.predict_batch(scans, truth)
+    err = np.array([np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(known, poses)])
+    assert np.mean(err) < 1.2 and np.mean(err < 1.0) >= 0.5, err
+    # ... and the heading search hands it candidates of which one is the truth, each with its
+    # own components
+    searched = model.predict_batch(scans)
+    for m, t in zip(searched, truth):
+        assert m.groups is not None and m.yaws is not None
+        assert m.num_components % cfg.model.num_hypotheses == 0
+    found = [np.abs(np.angle(np.exp(1j * (model.candidate_yaws(model.prepare(s)) - t)))).min()
+             for s, t in zip(scans, truth)]
+    assert np.mean(np.degrees(found) < 5.0) >= 0.7, np.degrees(found)
+    # (which candidate wins needs a better-trained gate than 200 steps of a tiny network;
+    # the apartment model's figures are in docs/training/)
 
 
 def test_confidence_warmup_leaves_the_gate_untouched(tmp_path):

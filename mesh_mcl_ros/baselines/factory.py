@@ -73,7 +73,8 @@ def _load_model(name: str, model_path: str | Path | None, building) -> Observati
     from mesh_mcl_ros.model import ObservationModel   # torch: imported only when needed
 
     fingerprint = building.mesh_map.fingerprint if building is not None else None
-    model = ObservationModel.load(model_path, mesh_fingerprint=fingerprint)
+    model = ObservationModel.load(model_path, mesh_fingerprint=fingerprint,
+                                  mesh_map=building.mesh_map if building is not None else None)
     meta = getattr(model, 'metadata', None) or {}
     head = meta.get('head')
     if head is not None and head != MODEL_HEADS[name]:

@@ -1,17 +1,23 @@
-"""``model`` benchmark group: observation-model latency (4096 points -> MoG, batch 1).
+"""``model`` benchmark group: observation-model latency, one scan -> MoG, batch 1.
 
-Keys: ``model_call_ms_p50`` (default precision: ``model.inference_precision`` = auto, bf16
-autocast on AMX/AVX512-BF16 CPUs), ``model_call_ms_p50_fp32``, ``model_params`` (the default
-confidence decoder; ``model_params_plain`` without the confidence token),
-``diffusion_vs_decoder_latency_ratio``, and a profile of one call: ``profile_sampling_ms``
-(farthest point sampling), ``profile_grouping_ms`` (ball queries), ``profile_mlp_ms``
-(PointNet++ MLPs), ``profile_decoder_ms`` (transformer + heads), ``profile_prepare_ms``
-(validation + resampling). Everything runs with the product defaults
-(``model.inference_threads`` = 1 intra-op thread, reported as ``model_threads``) except
-``model_call_ms_p50_default_threads``, which keeps torch's default thread count
-(``torch_default_threads``; on a shared 2-core machine OpenMP threads stall each other).
-The networks are untrained (latency does not depend on the weights); the scan is simulated
-in the ``apartment`` world.
+The product (``model_call_ms_p50``): the shipped model ``mesh_mcl_ros/assets/apartment.pt``
+when present (else an untrained export of the default config -- latency does not depend on the
+weights) with everything a call does in the node: resampling, the heading search, grouping,
+the network on every candidate heading (``model_candidates`` of them), and the map
+verification of the candidates against the apartment mesh; ``model_call_ms_p50_no_verify``
+without the verification, ``model_call_ms_p50_fp32`` in float32. A profile of one call:
+``profile_prepare_ms``, ``profile_heading_ms`` (normals + histogram correlation),
+``profile_grouping_ms`` (farthest points + balls, once for all candidates),
+``profile_network_ms`` (encoder + decoder over the candidate batch), ``profile_verify_ms``.
+
+Side by side, the paper's configuration (``config/paper.yaml``: 4096 points, the full-size
+network, sensor-frame scans, one candidate): ``model_call_ms_p50_paper`` and
+``model_params_paper``; the diffusion baseline at the default config:
+``diffusion_call_ms_p50`` and ``diffusion_vs_decoder_latency_ratio``. Everything runs with the
+product defaults (``model.inference_threads`` = 1, reported as ``model_threads``) except
+``model_call_ms_p50_default_threads`` (torch's default thread count, ``torch_default_threads``;
+on a shared 2-core machine OpenMP threads stall each other). The scan is simulated in the
+``apartment`` world (4096 points, as the paper's preprocessing gives them).
 """
 
 from __future__ import annotations
@@ -33,101 +39,115 @@ from mesh_mcl_ros.model.precision import autocast
 
 #: World the benchmark scan is simulated in.
 BENCH_WORLD = 'apartment'
+#: The shipped model measured when present.
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / 'assets' / 'apartment.pt'
 
 
-def _scan(cfg: Config) -> np.ndarray:
-    from mesh_mcl_ros.data import BuildingSource
+def _building():
+    from mesh_mcl_ros.mesh import Building
     from mesh_mcl_ros.worlds import load_building_mesh
 
-    scene = BuildingSource(load_building_mesh(BENCH_WORLD), cfg).build()
+    return Building.from_mesh(load_building_mesh(BENCH_WORLD), Config())
+
+
+def _scan(building) -> np.ndarray:
+    from mesh_mcl_ros.config import PreprocessConfig
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    cfg = Config()
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
     rng = np.random.default_rng(0)
-    return scene.simulate(scene.sample_poses(1, rng), rng)[0]
+    return sim.scan(building.sampler.sample(1, rng)[0], rng, PreprocessConfig(num_points=4096))
 
 
-def _exported(cfg: Config, folder: Path, name: str) -> Path:
+def _exported(cfg: Config, folder: Path, name: str, building) -> Path:
+    from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+
     torch.manual_seed(0)
     net = build_model(cfg.model)
-    net.set_normalization(torch.tensor([9.0, 7.0, 3.0]), 10.0)
-    meta = build_metadata(cfg, '0' * 64, 1000.0, [9.0, 7.0, 3.0], 10.0)
+    center = building.mesh_map.bounds.mean(axis=0)
+    net.set_normalization(torch.as_tensor(center), 10.0)
+    mm = building.mesh_map
+    meta = build_metadata(cfg, mm.fingerprint, 1000.0, list(center), 10.0, None,
+                          mesh_wall_histogram(mm.vertices, mm.faces))
     return export_model(net, folder / name, meta)
 
 
 def _profile(model: ObservationModel, scan: np.ndarray, repeats: int) -> dict:
-    mc = model.config.model
+    from mesh_mcl_ros.model.candidates import run_candidates
+    from mesh_mcl_ros.model.verify import verify
+
+    mc, hc = model.config.model, model.config.heading
     pts = model.prepare(scan)
-    t_sampling = median_ms(lambda: _fps_chain(pts, mc.sa_npoints), repeats)
-    fps, ball = grouping.group_cloud(pts, mc.sa_npoints, mc.sa_radii, mc.sa_nsamples)
-    t_ball = median_ms(lambda: _ball_queries(pts, fps, mc), repeats)
-    p = torch.from_numpy(pts)[None]
-    f = [torch.from_numpy(x)[None] for x in fps]
-    b = [torch.from_numpy(x)[None] for x in ball]
-    enc = model.module.encoder
-    dec = model.module.decoder
-    with torch.inference_mode(), autocast(model.precision, model.device):
-        emb = enc.forward_grouped(p, f, b)
-        t_mlp = median_ms(lambda: enc.forward_grouped(p, f, b), repeats)
-        t_dec = median_ms(lambda: dec(emb), repeats)
+    yaws = model.candidate_yaws(pts)
+    groups = grouping.group_cloud(pts, mc.sa_npoints, mc.sa_radii, mc.sa_nsamples)
+
+    def network():
+        def embed(p, f, b):
+            with autocast(model.precision, model.device):
+                return model.module.embed_grouped(p, f, b)
+        with torch.inference_mode():
+            return run_candidates(embed, lambda e: model.module.head_outputs(e.float()),
+                                  [pts], [groups], [yaws], 0.1, model.has_confidence)[0]
+
+    mog = network()
     return {
+        'model_candidates': int(len(yaws)),
         'profile_prepare_ms': median_ms(lambda: model.prepare(scan), repeats),
-        'profile_sampling_ms': t_sampling,
-        'profile_grouping_ms': t_ball,
-        'profile_mlp_ms': t_mlp,
-        'profile_decoder_ms': t_dec,
+        'profile_heading_ms': median_ms(lambda: model.candidate_yaws(pts), repeats),
+        'profile_grouping_ms': median_ms(lambda: grouping.group_cloud(
+            pts, mc.sa_npoints, mc.sa_radii, mc.sa_nsamples), repeats),
+        'profile_network_ms': median_ms(network, repeats),
+        'profile_verify_ms': median_ms(lambda: verify(mog, pts, model.mesh_map, hc), repeats),
     }
 
 
-def _ball_queries(pts: np.ndarray, fps: list[np.ndarray], mc) -> None:
-    """The cKDTree part of ``group_cloud`` (trees + ball queries), centroids given."""
-    from scipy.spatial import cKDTree
-
-    cur = pts
-    for f, r, k in zip(fps, mc.sa_radii, mc.sa_nsamples):
-        cKDTree(cur).query(cur[f], k=k, distance_upper_bound=r,
-                           workers=grouping.KDTREE_WORKERS)
-        cur = cur[f]
-
-
-def _fps_chain(pts: np.ndarray, npoints: list[int]) -> None:
-    cur = pts
-    for n in npoints:
-        cur = cur[grouping.fps_numpy(cur, n)]
-
-
 def run(quick: bool) -> dict:
+    from mesh_mcl_ros.bench.train import _paper_config
+
     repeats = 5 if quick else 30
+    building = _building()
+    scan = _scan(building)
     cfg = Config()
-    scan = _scan(cfg)
-    plain = Config()
-    plain.model.confidence = False
+    paper = _paper_config()
     diff = Config()
     diff.model.head = 'diffusion'
     out: dict = {
         'model_params': count_parameters(build_model(cfg.model)),
-        'model_params_plain': count_parameters(build_model(plain.model)),
+        'model_params_paper': count_parameters(build_model(paper.model)),
     }
     threads = torch.get_num_threads()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        dec_path = _exported(cfg, folder, 'decoder.pt')
-        diff_path = _exported(diff, folder, 'diffusion.pt')
+        shipped = SHIPPED_MODEL.is_file()
+        dec_path = SHIPPED_MODEL if shipped else _exported(cfg, folder, 'decoder.pt', building)
+        out['model_file'] = 'shipped' if shipped else 'untrained default'
+        paper_path = _exported(paper, folder, 'paper.pt', building)
+        diff_path = _exported(diff, folder, 'diffusion.pt', building)
         try:
-            # torch's default thread count first ...
-            many = ObservationModel.load(dec_path, threads=0)
+            many = ObservationModel.load(dec_path, threads=0, mesh_map=building.mesh_map)
             out['torch_default_threads'] = threads
             out['model_call_ms_p50_default_threads'] = median_ms(lambda: many.predict(scan),
                                                                  repeats, warmup=3)
-            # ... then the product defaults (model.inference_threads, _precision).
             t0 = time.perf_counter()
-            model = ObservationModel.load(dec_path)
+            model = ObservationModel.load(dec_path, mesh_map=building.mesh_map)
             out['model_load_s'] = time.perf_counter() - t0
             out['model_precision'] = model.precision
             out['model_threads'] = torch.get_num_threads()
             dec_ms = median_ms(lambda: model.predict(scan), repeats, warmup=3)
             out['model_call_ms_p50'] = dec_ms
-            fp32 = ObservationModel.load(dec_path, precision='fp32')
+            bare = ObservationModel.load(dec_path)
+            out['model_call_ms_p50_no_verify'] = median_ms(lambda: bare.predict(scan),
+                                                           repeats, warmup=3)
+            fp32 = ObservationModel.load(dec_path, precision='fp32',
+                                         mesh_map=building.mesh_map)
             out['model_call_ms_p50_fp32'] = median_ms(lambda: fp32.predict(scan), repeats,
                                                       warmup=3)
-            diffusion = ObservationModel.load(diff_path)
+            pap = ObservationModel.load(paper_path)
+            out['model_call_ms_p50_paper'] = median_ms(lambda: pap.predict(scan), repeats,
+                                                       warmup=3)
+            out['model_vs_paper_latency_ratio'] = dec_ms / out['model_call_ms_p50_paper']
+            diffusion = ObservationModel.load(diff_path, mesh_map=building.mesh_map)
             diff_ms = median_ms(lambda: diffusion.predict(scan), repeats, warmup=3)
             out['diffusion_call_ms_p50'] = diff_ms
             out['diffusion_vs_decoder_latency_ratio'] = diff_ms / dec_ms

@@ -123,7 +123,10 @@ class ParticleFilter:
         n = len(self.particles)
         if len(self.weights) != n:      # particles replaced from outside without weights
             self.weights = np.full(n, 1.0 / n)
-        log_p = mog.log_likelihood(self.particles[:, :3])
+        yaws = geometry.yaw_of(self.particles[:, 3:]) if getattr(mog, 'uses_heading', False) \
+            else None
+        log_p = mog.log_likelihood(self.particles[:, :3], yaws) if yaws is not None \
+            else mog.log_likelihood(self.particles[:, :3])
         kappa = kappa_for(mog, self.cfg)
         with np.errstate(divide='ignore'):
             log_prior = np.log(self.weights)
@@ -139,10 +142,14 @@ class ParticleFilter:
 
     def inject(self, mog: MoG) -> np.ndarray:
         """Replace the positions of ``filter.inject_k`` random particles by the MoG means
-        (highest weight first); returns their indices."""
+        (highest weight first) -- and their yaws by the components' headings when the MoG
+        has them and ``filter.inject_heading`` is on; returns their indices."""
         order = np.argsort(-np.asarray(mog.weights, float), kind='stable')
+        yaws = getattr(mog, 'yaws', None)
+        yaws = np.asarray(yaws)[order] if yaws is not None and self.cfg.inject_heading \
+            else None
         return inject_means(self.particles, np.asarray(mog.means)[order], self.cfg.inject_k,
-                            self.rng)
+                            self.rng, yaws)
 
     def estimate(self) -> Estimate:
         """DBSCAN estimate of the current particle set (``filter.estimate``)."""

@@ -121,6 +121,21 @@ class MeshMap:
         rays[:, :, 3:] = directions
         return self._scene.cast_rays(o3d.core.Tensor(rays))['t_hit'].numpy()
 
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance ``(N,)`` float32 (metres) of ``(N, 3)`` map-frame points to the
+        closest surface (Open3D ``compute_distance``)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        q = o3d.core.Tensor((pts - self.offset).astype(np.float32))
+        return self._scene.compute_distance(q).numpy()
+
+    def closest_points(self, points: np.ndarray) -> np.ndarray:
+        """The closest surface point ``(N, 3)`` float64 (map frame) of each of ``(N, 3)``
+        map-frame points (Open3D ``compute_closest_points``)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        q = o3d.core.Tensor((pts - self.offset).astype(np.float32))
+        out = self._scene.compute_closest_points(q)['points'].numpy()
+        return out.astype(np.float64) + self.offset
+
     def cast_with_normals(self, origins: np.ndarray,
                           directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`cast`, also returning the ``(N, 3)`` float32 normal of the hit face

@@ -35,7 +35,8 @@ METADATA_NAME = 'mesh_mcl_ros.json'
 
 
 def build_metadata(cfg: Config, mesh_fingerprint: str, volume_m3: float,
-                   center: list[float], scale: float, training: dict | None = None) -> dict:
+                   center: list[float], scale: float, training: dict | None = None,
+                   wall_histogram=None) -> dict:
     """The metadata contract of an exported model.
 
     Args:
@@ -45,6 +46,10 @@ def build_metadata(cfg: Config, mesh_fingerprint: str, volume_m3: float,
         center: ``(3,)`` normalisation centre, metres, map frame.
         scale: normalisation scale, metres.
         training: optional summary (epochs, steps, validation recall).
+        wall_histogram: ``(180,)`` wall-direction histogram of the training mesh
+            (``mesh.walls``): what the run-time heading search of a heading-canonical model
+            (``heading.mode`` walls / uniform) correlates scans with. A file without the
+            ``heading`` entry is a sensor-frame model (the paper's, mode ``off``).
     """
     return {
         'format': FORMAT,
@@ -60,6 +65,9 @@ def build_metadata(cfg: Config, mesh_fingerprint: str, volume_m3: float,
         'confidence': bool(cfg.model.confidence) and cfg.model.head == 'decoder',
         'config': cfg.to_dict(),
         'training': training or {},
+        'heading': {'mode': cfg.heading.mode,
+                    'wall_histogram': (None if wall_histogram is None
+                                       else [float(v) for v in wall_histogram])},
     }
 
 

@@ -58,6 +58,15 @@ def confidence_nll(log_p: torch.Tensor, beta_logit: torch.Tensor,
                             F.logsigmoid(-beta_logit) - log_v)
 
 
+def wrong_heading_nll(beta_logit: torch.Tensor) -> torch.Tensor:
+    """Loss of a scan rotated to a wrong heading (issue 9): ``-log(1 - beta)`` -> ``(B,)``.
+
+    Eq. 3 with the MoG's density at the ground truth treated as 0 -- nothing predicted for a
+    wrong heading should be trusted -- minus the constant ``log V``; the MoG gets no gradient.
+    """
+    return -F.logsigmoid(-beta_logit)
+
+
 def epsilon_mse(eps_pred: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
     """Diffusion loss: mean squared noise-prediction error per sample ``(B, D)`` -> ``(B,)``."""
     return ((eps_pred - eps) ** 2).mean(dim=-1)

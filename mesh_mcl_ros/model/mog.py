@@ -4,6 +4,15 @@ The observation model's output (paper Sec. III-C, Eq. 1):
 ``p_mog(r | f) = sum_i w_i N(r | mu_i, diag(sigma_xy^2, sigma_xy^2, sigma_z^2))``, in metres, in
 the map frame, with the confidence gate ``beta`` of the confidence decoder (paper Sec. III-D;
 ``beta = 1`` for models without it).
+
+Heading (beyond the paper, issue 9): a heading-canonical model gives every component the
+sensor yaw ``psi_i`` of the candidate it came from. Evaluated at a pose with yaw ``psi``, the
+component is multiplied by the kernel ``k(psi - psi_i) = exp((cos(psi - psi_i) - 1) /
+yaw_sigma^2)`` (an unnormalised von Mises, 1 at the candidate's yaw, ~exp(-0.5 d^2 /
+yaw_sigma^2) near it): a particle at the right place with the right heading weighs what it
+weighs in the paper's position-only Eq. 4, one facing the wrong way is not credited with a
+mode found for another heading. Without yaws (``yaws=None``) or heading queries the MoG is the
+paper's.
 """
 
 from __future__ import annotations
@@ -32,6 +41,13 @@ class MoG:
     sigmas: np.ndarray
     weights: np.ndarray
     beta: float = 1.0
+    #: ``(K,)`` sensor yaw of every component, radians (None: position only).
+    yaws: np.ndarray | None = None
+    #: Heading kernel std-dev, radians (0: the heading is not used for weighting).
+    yaw_sigma: float = 0.0
+    #: ``(K,)`` candidate index of every component (heading-canonical models), None: one
+    #: group. The MAP estimate is taken within the group of the largest total weight.
+    groups: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.means = np.asarray(self.means, dtype=np.float64).reshape(-1, 3)
@@ -50,6 +66,16 @@ class MoG:
         self.weights = self.weights / total
         if not 0.0 <= self.beta <= 1.0:
             raise InputError(f'MoG beta must lie in [0, 1], got {self.beta}')
+        if self.yaws is not None:
+            self.yaws = np.asarray(self.yaws, dtype=np.float64).reshape(-1)
+            if len(self.yaws) != k or not np.all(np.isfinite(self.yaws)):
+                raise InputError(f'MoG yaws must be {k} finite angles')
+        if self.groups is not None:
+            self.groups = np.asarray(self.groups, dtype=np.int64).reshape(-1)
+            if len(self.groups) != k:
+                raise InputError(f'MoG groups must have {k} entries')
+        if not (np.isfinite(self.yaw_sigma) and self.yaw_sigma >= 0):
+            raise InputError(f'MoG yaw_sigma must be >= 0, got {self.yaw_sigma}')
 
     @property
     def num_components(self) -> int:
@@ -63,8 +89,29 @@ class MoG:
         k = len(positions)
         return cls(positions, np.full((k, 2), float(sigma_m)), np.full(k, 1.0 / max(k, 1)), beta)
 
-    def log_component_densities(self, positions: np.ndarray) -> np.ndarray:
-        """``log(w_i N(r | mu_i, sigma_i))`` for ``(M, 3)`` positions -> ``(M, K)``."""
+    @property
+    def uses_heading(self) -> bool:
+        """Components carry yaws and the heading kernel is on."""
+        return self.yaws is not None and self.yaw_sigma > 0
+
+    def _map_index(self) -> int:
+        """Index of the MAP component (within the heaviest group, if grouped)."""
+        dens = self.log_likelihood(self.means)
+        if self.groups is not None:
+            totals = np.bincount(self.groups, weights=self.weights)
+            dens = np.where(self.groups == int(np.argmax(totals)), dens, -np.inf)
+        return int(np.argmax(dens))
+
+    def heading_estimate(self) -> float | None:
+        """Yaw (radians) of the MAP component, None without yaws."""
+        if self.yaws is None:
+            return None
+        return float(self.yaws[self._map_index()])
+
+    def log_component_densities(self, positions: np.ndarray,
+                                yaws: np.ndarray | None = None) -> np.ndarray:
+        """``log(w_i N(r | mu_i, sigma_i) k(psi - psi_i))`` for ``(M, 3)`` positions (and
+        ``(M,)`` yaws, radians: the heading kernel, module docstring) -> ``(M, K)``."""
         r = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         sxy2 = self.sigmas[:, 0] ** 2
         sz2 = self.sigmas[:, 1] ** 2
@@ -73,11 +120,17 @@ class MoG:
         log_norm = -1.5 * _LOG_2PI - np.log(self.sigmas[:, 0]) * 2.0 - np.log(self.sigmas[:, 1])
         with np.errstate(divide='ignore'):
             log_w = np.log(self.weights)
-        return log_w + log_norm - 0.5 * maha
+        out = log_w + log_norm - 0.5 * maha
+        if yaws is not None and self.uses_heading:
+            d = np.asarray(yaws, dtype=np.float64).reshape(-1)[:, None] - self.yaws[None, :]
+            out = out + (np.cos(d) - 1.0) / self.yaw_sigma ** 2
+        return out
 
-    def log_likelihood(self, positions: np.ndarray) -> np.ndarray:
-        """``log p_mog(r)`` for ``(M, 3)`` positions in metres -> ``(M,)`` (log m^-3)."""
-        lc = self.log_component_densities(positions)
+    def log_likelihood(self, positions: np.ndarray,
+                       yaws: np.ndarray | None = None) -> np.ndarray:
+        """``log p_mog(r)`` for ``(M, 3)`` positions in metres (and yaws: module docstring)
+        -> ``(M,)`` (log m^-3)."""
+        lc = self.log_component_densities(positions, yaws)
         top = lc.max(axis=1, keepdims=True)
         top = np.where(np.isfinite(top), top, 0.0)
         return (top + np.log(np.exp(lc - top).sum(axis=1, keepdims=True)))[:, 0]
@@ -88,8 +141,11 @@ class MoG:
 
     def map_estimate(self) -> np.ndarray:
         """The component mean with the highest mixture density (paper Sec. IV-D: "we
-        approximate the MAP by evaluating the likelihood at the Gaussian means") -> ``(3,)``."""
-        return self.means[int(np.argmax(self.log_likelihood(self.means)))].copy()
+        approximate the MAP by evaluating the likelihood at the Gaussian means") -> ``(3,)``;
+        for a grouped MoG (heading candidates) among the heaviest group's means -- the
+        candidate the gate trusts most; a narrow component of another candidate would win
+        the density comparison with a tiny weight."""
+        return self.means[self._map_index()].copy()
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` positions drawn from the mixture -> ``(n, 3)`` metres."""

@@ -25,7 +25,7 @@ Entry points (both TorchScript-compiled by the export):
 
 from __future__ import annotations
 
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 from torch import nn
@@ -34,7 +34,7 @@ from mesh_mcl_ros.config import ModelConfig
 from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.model.decoder import MoGDecoder
 from mesh_mcl_ros.model.diffusion import DiffusionHead, uniform_mog_params
-from mesh_mcl_ros.model.losses import confidence_nll, mog_nll
+from mesh_mcl_ros.model.losses import confidence_nll, mog_nll, wrong_heading_nll
 from mesh_mcl_ros.model.pointnet2 import PointNet2Encoder
 
 Outputs = Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
@@ -114,12 +114,25 @@ class DecoderNetwork(_Normalized):
     @torch.jit.ignore
     def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
                      ball_idx: List[torch.Tensor], gt: torch.Tensor,
-                     volume_m3: float, use_confidence: bool = True) -> torch.Tensor:
+                     volume_m3: float, use_confidence: bool = True,
+                     negative: Optional[torch.Tensor] = None,
+                     detach_gate: bool = False) -> torch.Tensor:
         """Per-sample loss ``(B,)``; ``gt (B, 3)`` metres.
 
         Eq. 3 (confidence NLL) for a model with the confidence head, Eq. 2 (MoG NLL) without
         it or with ``use_confidence=False`` (the trainer's warm-up; the confidence head then
         gets a zero gradient, so DDP still sees every parameter used).
+
+        ``detach_gate`` (``train.gate_loss = detached``): the MoG is trained by Eq. 2 and the
+        gate by Eq. 3 evaluated on the detached MoG density, ``Eq2 + Eq3(sg(p))``, instead of
+        Eq. 3 alone. Eq. 3 scales the MoG's gradient by the gate's responsibility
+        ``beta p / (beta p + (1 - beta) / V)``, so a gate pushed down (by wrong-heading
+        negatives, or early in training) starves the MoG and closes for good -- measured on
+        the apartment: the loss froze at 0.75 log V (all positives at log V, negatives at 0)
+        and validation errors grew to 21 m.
+
+        Samples flagged in ``negative (B,)`` (scans rotated to a wrong heading) get
+        ``-log(1 - beta)`` instead (confidence models with ``use_confidence`` only).
         """
         means, sigmas, log_w, beta_logit = self._params(
             self.encoder.forward_grouped(points, fps_idx, ball_idx))
@@ -127,7 +140,13 @@ class DecoderNetwork(_Normalized):
         if not self.confidence:
             return nll
         if use_confidence:
-            return confidence_nll(-nll, beta_logit, volume_m3)
+            if detach_gate:
+                loss = nll + confidence_nll(-nll.detach(), beta_logit, volume_m3)
+            else:
+                loss = confidence_nll(-nll, beta_logit, volume_m3)
+            if negative is not None:
+                loss = torch.where(negative, wrong_heading_nll(beta_logit), loss)
+            return loss
         return nll + 0.0 * beta_logit
 
 
@@ -149,9 +168,11 @@ class DiffusionNetwork(_Normalized):
     @torch.jit.ignore
     def loss_grouped(self, points: torch.Tensor, fps_idx: List[torch.Tensor],
                      ball_idx: List[torch.Tensor], gt: torch.Tensor,
-                     volume_m3: float, use_confidence: bool = True) -> torch.Tensor:
+                     volume_m3: float, use_confidence: bool = True,
+                     negative: Optional[torch.Tensor] = None,
+                     detach_gate: bool = False) -> torch.Tensor:
         """Per-sample epsilon-MSE ``(B,)``; ``gt (B, 3)`` metres (``volume_m3`` and
-        ``use_confidence`` unused)."""
+        ``use_confidence``, ``negative``, ``detach_gate`` unused)."""
         emb = self.encoder.forward_grouped(points, fps_idx, ball_idx)
         return self.head.loss(emb, self.to_normalized(gt))
 

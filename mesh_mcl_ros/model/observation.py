@@ -17,6 +17,15 @@ Input policy of :meth:`ObservationModel.predict` (the same as training preproces
 * more than ``model.num_points`` points: a random subset without replacement; fewer: every
   point once plus random duplicates; the order is random (the FPS start is then random, as in
   training).
+
+Heading-canonical models (``metadata['heading']['mode']`` walls / uniform, issue 9): every
+prepared scan gets its candidate yaws (:func:`~mesh_mcl_ros.model.heading.heading_candidates`
+against the training mesh's wall histogram stored in the file), all rotated copies of all
+scans run through the network in one batch sharing their grouping indices, and the
+candidates are combined into one MoG whose components carry a yaw
+(:mod:`mesh_mcl_ros.model.candidates`); given the map (``mesh_map``), the candidates are
+re-weighted by how well the scan fits the mesh at their poses (:mod:`mesh_mcl_ros.model.verify`,
+``heading.verify``).
 """
 
 from __future__ import annotations
@@ -30,9 +39,12 @@ import torch
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import InputError, ModelFileError
 from mesh_mcl_ros.model.export import load_exported
+from mesh_mcl_ros.model.candidates import prune, run_candidates
 from mesh_mcl_ros.model.grouping import group_cloud
+from mesh_mcl_ros.model.heading import heading_candidates
 from mesh_mcl_ros.model.mog import MoG
 from mesh_mcl_ros.model.precision import autocast, resolve_precision
+from mesh_mcl_ros.model.verify import verify
 
 #: Scans per forward call in :meth:`ObservationModel.predict_batch`.
 PREDICT_CHUNK = 16
@@ -60,8 +72,10 @@ class ObservationModel:
 
     def __init__(self, module: torch.jit.ScriptModule, metadata: dict,
                  precision: str | None = None, device: str | torch.device = 'cpu',
-                 seed: int = 0, threads: int | None = None) -> None:
+                 seed: int = 0, threads: int | None = None, mesh_map=None) -> None:
         self.module = module.eval()
+        #: The map (``mesh.MeshMap``) for the verification of heading candidates; None: off.
+        self.mesh_map = mesh_map
         self.metadata = metadata
         try:
             self.config = Config.from_dict(metadata['config'])
@@ -83,7 +97,7 @@ class ObservationModel:
     def load(cls, path: str | Path, mesh_fingerprint: str | None = None,
              precision: str | None = None, device: str | torch.device = 'cpu',
              seed: int = 0, warmup: bool = True,
-             threads: int | None = None) -> ObservationModel:
+             threads: int | None = None, mesh_map=None) -> ObservationModel:
         """Load an exported model file.
 
         Args:
@@ -92,19 +106,24 @@ class ObservationModel:
                 when given, a model trained on another mesh is refused.
             precision, device, seed, threads: see the class.
             warmup: run :meth:`warm_up` so that the first real call is fast.
+            mesh_map: the map (``mesh.MeshMap``) the heading candidates are verified against
+                (heading-canonical models with ``heading.verify``); its fingerprint is
+                checked like ``mesh_fingerprint``.
 
         Raises:
             ModelFileError: not such a model file, or trained for another mesh.
         """
         module, meta = load_exported(path, device)
         trained = meta.get('mesh_fingerprint', '')
+        if mesh_map is not None and mesh_fingerprint is None:
+            mesh_fingerprint = mesh_map.fingerprint
         if mesh_fingerprint is not None and trained != mesh_fingerprint:
             raise ModelFileError(
                 f'{path} was trained for mesh {trained[:16]}..., but the mesh in use is '
                 f'{mesh_fingerprint[:16]}...; train a model on this mesh ("mesh-mcl train '
                 '--mesh ...") or load the mesh the model was trained on')
         model = cls(module, meta, precision=precision, device=device, seed=seed,
-                    threads=threads)
+                    threads=threads, mesh_map=mesh_map)
         if warmup:
             model.warm_up()
         return model
@@ -141,6 +160,21 @@ class ObservationModel:
     def has_confidence(self) -> bool:
         return bool(self.metadata['confidence'])
 
+    @property
+    def heading_mode(self) -> str:
+        """``off`` (sensor-frame model, the paper), ``walls`` or ``uniform``."""
+        return str((self.metadata.get('heading') or {}).get('mode', 'off'))
+
+    @property
+    def wall_histogram(self) -> np.ndarray | None:
+        """The training mesh's wall-direction histogram (heading-canonical models)."""
+        h = (self.metadata.get('heading') or {}).get('wall_histogram')
+        return None if h is None else np.asarray(h, dtype=np.float64)
+
+    def candidate_yaws(self, prepared: np.ndarray) -> np.ndarray:
+        """Candidate sensor yaws (radians) of a prepared scan."""
+        return heading_candidates(prepared, self.wall_histogram, self.config.heading)
+
     # ------------------------------------------------------------------ inference
     def prepare(self, points: np.ndarray) -> np.ndarray:
         """Validate and resample one scan (module docstring) -> ``(num_points, 3)`` float32."""
@@ -171,28 +205,40 @@ class ObservationModel:
             idx = self.rng.permutation(np.concatenate([np.arange(len(pts)), extra]))
         return np.ascontiguousarray(pts[idx])
 
-    def predict(self, points: np.ndarray) -> MoG:
+    def predict(self, points: np.ndarray, yaws: np.ndarray | None = None) -> MoG:
         """MoG over the sensor position (map frame) for one scan ``(N, 3)`` float32 (sensor
         frame, metres).
+
+        ``yaws``: heading-canonical models only -- candidate sensor yaws (radians, map frame)
+        to use instead of the heading search, e.g. a known heading from a compass or a
+        previous fix (one yaw: the heading is known).
 
         Raises:
             InputError: see the module docstring.
         """
-        return self.predict_batch([points])[0]
+        return self.predict_batch([points], None if yaws is None else [yaws])[0]
 
-    def predict_batch(self, clouds: Sequence[np.ndarray] | np.ndarray) -> list[MoG]:
+    def predict_batch(self, clouds: Sequence[np.ndarray] | np.ndarray,
+                      yaws: Sequence[np.ndarray] | None = None) -> list[MoG]:
         """:meth:`predict` for many scans (a sequence of ``(N_i, 3)`` or a ``(B, N, 3)``
-        array), batched through the network."""
+        array), batched through the network (``yaws``: one candidate array per scan)."""
         prepared = [self.prepare(c) for c in clouds]
+        if yaws is not None and len(yaws) != len(prepared):
+            raise InputError(f'yaws needs one array per scan: {len(yaws)} for '
+                             f'{len(prepared)} scans')
         out: list[MoG] = []
         for i in range(0, len(prepared), PREDICT_CHUNK):
-            out.extend(self._forward(np.stack(prepared[i:i + PREDICT_CHUNK])))
+            part = None if yaws is None else [np.atleast_1d(np.asarray(y, float))
+                                              for y in yaws[i:i + PREDICT_CHUNK]]
+            out.extend(self._forward(np.stack(prepared[i:i + PREDICT_CHUNK]), part))
         return out
 
-    def _forward(self, batch: np.ndarray) -> list[MoG]:
+    def _forward(self, batch: np.ndarray, yaws: list | None = None) -> list[MoG]:
         """``(B, num_points, 3)`` prepared scans -> MoGs."""
         mc = self.config.model
         groups = [group_cloud(p, mc.sa_npoints, mc.sa_radii, mc.sa_nsamples) for p in batch]
+        if self.heading_mode != 'off':
+            return self._forward_candidates(batch, groups, yaws)
         levels = range(len(mc.sa_npoints))
         fps = [torch.from_numpy(np.stack([g[0][lv] for g in groups])).to(self.device)
                for lv in levels]
@@ -214,3 +260,26 @@ class ObservationModel:
                                         for t in (means, sigmas, weights, beta))
         return [MoG(means[b], sigmas[b], weights[b], float(np.clip(beta[b], 0.0, 1.0)))
                 for b in range(len(batch))]
+
+    def _forward_candidates(self, batch: np.ndarray, groups: list,
+                            yaws: list | None = None) -> list[MoG]:
+        """The heading-canonical path (module docstring)."""
+        if yaws is None:
+            yaws = [self.candidate_yaws(p) for p in batch]
+        self._calls += 1
+
+        def embed(pts, fps, ball):
+            with autocast(self.precision, self.device):
+                return self.module.embed_grouped(pts, fps, ball)
+
+        hc = self.config.heading
+        with torch.random.fork_rng(devices=[], enabled=self.head == 'diffusion'), \
+                torch.inference_mode():
+            if self.head == 'diffusion':
+                torch.manual_seed(self._seed * 1_000_003 + self._calls)
+            mogs = run_candidates(embed, lambda e: self.module.head_outputs(e.float()),
+                                  list(batch), groups, yaws, float(np.radians(hc.yaw_sigma_deg)),
+                                  self.has_confidence, self.device)
+        if self.mesh_map is not None and hc.verify:
+            mogs = [verify(m, p, self.mesh_map, hc) for m, p in zip(mogs, batch)]
+        return [prune(m, hc.keep_beta_ratio) for m in mogs]
