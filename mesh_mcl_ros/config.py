@@ -221,6 +221,8 @@ class HeadingConfig:
     verify_tau_m: float = 0.3
     verify_points: int = 256
     verify_temperature: float = 0.05
+    #: Re-weight only when the best candidate scores at least this (a fitting pose).
+    verify_min_score: float = 0.5
     #: Translation-only alignment steps before scoring, and the largest point-to-surface
     #: distance they use, metres.
     verify_shift_steps: int = 3

@@ -87,13 +87,15 @@ def test_candidates_contain_the_true_heading(room_yaw, rng):
 def test_non_manhattan_hall_gets_more_candidates(rng):
     mesh = hexagonal_hall()
     hist = mesh_wall_histogram(mesh.vertices, mesh.faces)
-    assert auto_candidate_count(hist, HeadingConfig().peak_ratio) == 6
+    # hexagon walls every 60 deg plus the pillar's at 0 / 90: more than a Manhattan building
+    count = auto_candidate_count(hist, 0.35)
+    assert count >= 6
     positions = np.stack([rng.uniform(-2.5, 0.0, 8), rng.uniform(-0.5, 2.5, 8),
                           np.full(8, 0.7)], axis=1)
     yaws = rng.uniform(-np.pi, np.pi, 8)
     for scan, yaw in zip(scans_in(mesh, positions, yaws, rng), yaws):
         cand = heading_candidates(scan, hist, HeadingConfig())
-        assert len(cand) == 6
+        assert len(cand) == count
         assert np.degrees(np.abs(wrap(cand - yaw)).min()) < 3.0
 
 
@@ -150,3 +152,23 @@ def test_map_verification_picks_the_candidate_that_fits_the_mesh(rng):
     assert hits >= 5
     # without the map the MoG is unchanged
     assert verify(mog, scan, None, hc) is mog
+
+
+def test_a_wing_at_30_degrees_is_found_in_both_parts(rng):
+    """Walls not all at right angles: a room, and a smaller one turned by 30 deg beside it
+    (its walls hold less area: the equalised histogram still finds them)."""
+    main = room_with_pillar(0.0)
+    wing = room_with_pillar(30.0)
+    wing.apply_scale([0.6, 0.6, 1.0])
+    wing.apply_translation((12.0, 0.0, 0.0))
+    mesh = trimesh.util.concatenate([main, wing])
+    hist = mesh_wall_histogram(mesh.vertices, mesh.faces)
+    assert auto_candidate_count(hist, 0.35) >= 8
+    centres = np.array([[-2.0, -1.0, 0.7], [12.0, -0.3, 0.7]])
+    for centre in centres:
+        positions = centre + np.stack([rng.uniform(-0.4, 0.4, 5), rng.uniform(-0.4, 0.4, 5),
+                                       np.zeros(5)], axis=1)
+        yaws = rng.uniform(-np.pi, np.pi, 5)
+        for scan, yaw in zip(scans_in(mesh, positions, yaws, rng), yaws):
+            cand = heading_candidates(scan, hist, HeadingConfig())
+            assert np.degrees(np.abs(wrap(cand - yaw)).min()) < 3.0

@@ -149,3 +149,21 @@ def test_ifc_fzk_haus(shared_data):
     assert len(heights) == 2
     np.testing.assert_allclose(heights, [0.0, 2.7], atol=0.05)
     assert 300 < b.volume_m3 < 1000  # 2 storeys of about 12 m x 10 m
+
+
+INSTITUTE = 'buildings/kit_institute/AC20-Institute-Var-2.ifczip'
+_FINGERPRINT_SCRIPT = ('import sys; from mesh_mcl_ros.mesh import load_mesh, MeshMap; '
+                       'print(MeshMap.from_trimesh(load_mesh(sys.argv[1])).fingerprint)')
+
+
+@pytest.mark.parametrize('name,loads', [(FZK, 3), (INSTITUTE, 2)])
+def test_ifc_loads_are_identical_across_processes(shared_data, name, loads):
+    """Issue 10: the geometry iterator's element order changes between runs; the mesh (and
+    so the fingerprint a trained model is checked against) must not."""
+    import subprocess
+    import sys
+
+    prints = {subprocess.run([sys.executable, '-c', _FINGERPRINT_SCRIPT, str(shared_data / name)],
+                             capture_output=True, text=True, check=True).stdout.strip()
+              for _ in range(loads)}
+    assert len(prints) == 1 and len(next(iter(prints))) == 64, prints

@@ -198,3 +198,25 @@ def test_float32_heads_under_bf16_autocast():
 def test_build_model_rejects_unknown_head():
     with pytest.raises(ConfigError):
         build_model(tiny_model_config(head='transformer'))
+
+
+def test_sparse_clouds_still_give_every_centroid():
+    """Fewer distinct points than centroids at every level (issue 10: a closet, a sensor
+    facing a wall): exactly the configured number of centroids, valid balls."""
+    rng = np.random.default_rng(0)
+    distinct = rng.normal(size=(20, 3)).astype(np.float32) * 3
+    cloud = distinct[rng.integers(0, 20, 256)]
+    npoints, radii, nsamples = [64, 32, 24], [0.5, 1.0, 2.0], [8, 8, 8]
+    fps, ball = grouping.group_cloud(cloud, npoints, radii, nsamples)
+    assert [len(f) for f in fps] == npoints
+    assert [b.shape for b in ball] == [(64, 8), (32, 8), (24, 8)]
+    assert len(grouping.fps_numpy(cloud, 64)) == 64
+    fb, bb = grouping.group_batch(np.stack([cloud, cloud[::-1].copy()]), npoints, radii,
+                                  nsamples)
+    assert [f.shape for f in fb] == [(2, 64), (2, 32), (2, 24)]
+    level = cloud
+    for f, b, r in zip(fps, ball, radii):
+        cent = level[f]
+        d = np.linalg.norm(level[b] - cent[:, None, :], axis=2)
+        assert d.max() <= r + 1e-6
+        level = cent

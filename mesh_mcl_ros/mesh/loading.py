@@ -24,7 +24,10 @@ TRIMESH_EXTENSIONS = ('.ply', '.obj', '.stl', '.glb', '.gltf', '.off')
 #: Extensions read through ifcopenshell's geometry iterator.
 IFC_EXTENSIONS = ('.ifc', '.ifczip')
 #: IFC entity types left out of the map: room volumes and the voids cut for doors/windows.
-IFC_EXCLUDED_TYPES = ('IfcSpace', 'IfcOpeningElement')
+#: IfcFurnishingElement (and its IFC4 subtypes IfcFurniture, IfcSystemFurnitureElement) is
+#: left out too: on a construction site it does not exist yet, in an occupied building it
+#: moves (issue 10); the as-built clutter of the evaluation stands for it.
+IFC_EXCLUDED_TYPES = ('IfcSpace', 'IfcOpeningElement', 'IfcFurnishingElement')
 #: A horizontal extent above this (metres) means the file is not in metres (a 2 km building
 #: does not exist; 2,000 mm is a small room).
 MAX_HORIZONTAL_EXTENT_M = 2000.0
@@ -136,18 +139,25 @@ def _load_ifc_file(path: Path, ifcopenshell) -> trimesh.Trimesh:
     excluded = [e for t in IFC_EXCLUDED_TYPES for e in model.by_type(t)]
     iterator = ifcopenshell.geom.iterator(
         settings, model, max(1, os.cpu_count() or 1), exclude=excluded)
-    vertices, faces, offset = [], [], 0
+    # The (multi-threaded) iterator yields elements in a varying order: collect them and
+    # merge in GlobalId order, so that every load gives the same mesh (and fingerprint).
+    elements = []
     if iterator.initialize():
         while True:
-            geometry = iterator.get().geometry
+            shape = iterator.get()
+            geometry = shape.geometry
             v = np.asarray(geometry.verts, dtype=np.float64).reshape(-1, 3)
             f = np.asarray(geometry.faces, dtype=np.int64).reshape(-1, 3)
             if len(f):
-                vertices.append(v)
-                faces.append(f + offset)
-                offset += len(v)
+                elements.append((str(shape.guid), int(shape.id), v, f))
             if not iterator.next():
                 break
+    elements.sort(key=lambda e: (e[0], e[1]))
+    vertices, faces, offset = [], [], 0
+    for _, _, v, f in elements:
+        vertices.append(v)
+        faces.append(f + offset)
+        offset += len(v)
     if not faces:
         raise MeshLoadError(
             f'{path}: the IFC model has no element geometry (only spaces/openings?); '

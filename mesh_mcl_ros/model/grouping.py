@@ -26,6 +26,10 @@ Conventions (PointNet++ leaves the details to the implementation):
   which is the centroid itself (PointNet++ pads with the first found).
 * Clouds with duplicated points (scans resampled with replacement) may yield a duplicate's
   index instead of the original's; the coordinates, hence the network output, are identical.
+* A cloud with fewer distinct points than centroids (a sparse scan: a closet, a sensor
+  facing a wall, heavy dropout) still gives exactly ``S_l`` centroids: Open3D's sampling stops
+  at the distinct points, and the sampled ones are repeated in turn (:func:`_pad`) -- repeated
+  centroids are harmless to the max-pooling set abstraction.
 
 Index tensors per level ``l`` (0-based) refer to the points of the previous level:
 ``fps[l]`` is ``(B, S_l)`` int64 and ``ball[l]`` is ``(B, S_l, k_l)`` int64; level 0 indexes
@@ -51,6 +55,12 @@ KDTREE_WORKERS = 1
 
 
 # --------------------------------------------------------------------------- numpy / scipy
+def _pad(idx: np.ndarray, n: int) -> np.ndarray:
+    """``idx`` repeated in turn to exactly ``n`` entries (fewer distinct points than
+    centroids)."""
+    return idx if len(idx) >= n else np.resize(idx, n)
+
+
 def fps_numpy(points: np.ndarray, num_samples: int, start: int = FPS_START) -> np.ndarray:
     """Farthest point sampling of ``(N, 3)`` points -> ``(num_samples,)`` int64 indices,
     ascending. Compiled (Open3D), starting at index ``start``.
@@ -64,7 +74,7 @@ def fps_numpy(points: np.ndarray, num_samples: int, start: int = FPS_START) -> n
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     sampled = np.asarray(cloud.farthest_point_down_sample(num_samples, start).points)
     _, idx = cKDTree(pts).query(sampled, k=1)
-    return np.sort(idx.astype(np.int64))
+    return np.sort(_pad(idx.astype(np.int64), num_samples))
 
 
 def group_cloud(points: np.ndarray, npoints: Sequence[int], radii: Sequence[float],
@@ -85,6 +95,8 @@ def group_cloud(points: np.ndarray, npoints: Sequence[int], radii: Sequence[floa
                              'model.sa_npoints or raise the number of input points')
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         centroids = np.asarray(cloud.farthest_point_down_sample(int(s), FPS_START).points)
+        if len(centroids) < s:   # fewer distinct points than centroids
+            centroids = centroids[_pad(np.arange(len(centroids)), int(s))]
         tree = cKDTree(pts)
         kk = min(int(k), len(pts))
         _, idx = tree.query(centroids, k=kk, distance_upper_bound=float(r),

@@ -9,13 +9,17 @@ into the map's yaw (``canonicalize``), and the yaw is searched at run time:
    LiDAR ring, not a corner) and the plane is near-vertical; their directions modulo 180
    degrees go into the same smoothed histogram as the mesh's (:mod:`mesh_mcl_ros.mesh.walls`);
 2. the circular cross-correlation of the two histograms peaks at the shifts that align the
-   scan's walls with the building's: a Manhattan building gives two peaks 90 degrees apart,
+   scan's walls with the building's. The mesh histogram is first equalised
+   (:func:`equalize`): every direction lobe is scaled to height 1, so that a wing whose walls
+   hold a small share of the building's wall area is found as readily as the main
+   directions (otherwise a scan in the wing correlates best with the main walls): a Manhattan building gives two peaks 90 degrees apart,
    a building with a wing at 30 degrees more. Every peak above ``peak_ratio`` times the
    highest (at most ``max_candidates / 2`` of them, refined to sub-degree by a parabola) gives
    two candidate yaws, ``delta`` and ``delta + 180`` degrees. ``max_candidates = 0`` sizes the
    set from the building itself: twice the number of peaks of the mesh histogram's
    autocorrelation (the shifts under which the building's walls look alike: 2 for a
-   Manhattan building, hence 4 candidates; 3 for a hexagonal hall, hence 6), at most
+   Manhattan building, hence 4 candidates; 3 for a hexagonal hall, hence 6; 6 for a
+   Manhattan building with a wing at 30 degrees, hence 12), at most
    :data:`MAX_AUTO_CANDIDATES`;
 3. a scan with too few wall normals (a sensor in the open, against one wall) falls back to
    ``num_uniform`` evenly spaced yaws.
@@ -35,6 +39,13 @@ from scipy.spatial import cKDTree
 from mesh_mcl_ros.config import HeadingConfig
 from mesh_mcl_ros.mesh.walls import direction_histogram, NUM_BINS
 
+#: Equalisation of the mesh histogram (:func:`equalize`): half-width of the window of the
+#: running maximum, degrees, and the share of the highest lobe below which a lobe is noise.
+EQUALIZE_WINDOW_DEG = 10.0
+EQUALIZE_FLOOR = 0.05
+#: Autocorrelation peaks counted by :func:`auto_candidate_count`: above this share of the
+#: highest (two wall directions of four, e.g. a wing at 30 degrees, give exactly 0.5).
+AUTO_PEAK_RATIO = 0.35
 #: Upper bound of the automatic candidate count (``heading.max_candidates = 0``).
 MAX_AUTO_CANDIDATES = 12
 #: Neighbours of the local PCA of every scan point.
@@ -76,6 +87,21 @@ def scan_wall_histogram(points: np.ndarray) -> tuple[np.ndarray, int]:
     return hist, count
 
 
+def equalize(mesh_hist: np.ndarray, window_deg: float = EQUALIZE_WINDOW_DEG,
+             floor: float = EQUALIZE_FLOOR) -> np.ndarray:
+    """Every lobe of a wall histogram scaled to height 1 (divided by the running maximum
+    over +-``window_deg``); lobes lower than ``floor`` x the highest are dropped as noise."""
+    from scipy.ndimage import maximum_filter1d
+
+    h = np.asarray(mesh_hist, dtype=np.float64)
+    if not np.any(h > 0):
+        return h
+    size = 2 * int(round(window_deg * NUM_BINS / 180.0)) + 1
+    local = maximum_filter1d(h, size=size, mode='wrap')
+    out = np.where(local >= floor * h.max(), h / np.maximum(local, 1e-300), 0.0)
+    return out / out.sum()
+
+
 def correlate(mesh_hist: np.ndarray, scan_hist: np.ndarray) -> np.ndarray:
     """``c[d] = sum_t mesh[t + d] scan[t]`` over the circular bins (FFT) -> ``(NUM_BINS,)``."""
     fm = np.fft.rfft(np.asarray(mesh_hist, float))
@@ -112,7 +138,7 @@ def heading_candidates(points: np.ndarray, mesh_hist: np.ndarray | None,
     """
     if search.mode == 'uniform' or mesh_hist is None:
         return uniform_headings(search.num_uniform)
-    mesh_hist = np.asarray(mesh_hist, float)
+    mesh_hist = equalize(mesh_hist)
     pts = np.asarray(points)
     if 0 < search.normal_points < len(pts):     # prepared scans are in random order
         pts = pts[:search.normal_points]
@@ -121,7 +147,7 @@ def heading_candidates(points: np.ndarray, mesh_hist: np.ndarray | None,
         return uniform_headings(search.num_uniform)
     c = correlate(mesh_hist, hist)
     limit = search.max_candidates if search.max_candidates > 0 else \
-        auto_candidate_count(mesh_hist, search.peak_ratio)
+        auto_candidate_count(mesh_hist, AUTO_PEAK_RATIO)
     peaks = _peaks(c, search.peak_ratio, max(1, limit // 2))
     deg = np.array([p * 180.0 / NUM_BINS for p in peaks])
     yaws = np.radians(np.stack([deg, deg + 180.0], axis=1).reshape(-1))
@@ -131,7 +157,7 @@ def heading_candidates(points: np.ndarray, mesh_hist: np.ndarray | None,
 def auto_candidate_count(mesh_hist: np.ndarray, peak_ratio: float) -> int:
     """``2 x`` the number of autocorrelation peaks of the mesh histogram above
     ``peak_ratio`` of the highest (module docstring), in ``[2, MAX_AUTO_CANDIDATES]``."""
-    h = np.asarray(mesh_hist, float)
+    h = equalize(mesh_hist)
     peaks = _peaks(correlate(h, h), peak_ratio, MAX_AUTO_CANDIDATES // 2)
     return int(np.clip(2 * len(peaks), 2, MAX_AUTO_CANDIDATES))
 

@@ -3,18 +3,19 @@
 The gate beta of a heading-canonical network tells a right heading from a wrong one only as
 well as the network has learned to; in a building with rooms that look alike under a
 rotation it cannot. The map can: placed at a candidate's pose -- a component mean ``mu`` and
-the candidate's yaw ``psi`` -- the scan's points must lie on the mesh's surfaces. For every
-candidate, :func:`verify` scores its MAP component (the highest density among its means) by
-the mean of
-``exp(-d^2 / (2 tau^2))`` over a subset of the scan's points, ``d`` their distance to the mesh
-(Open3D ``compute_distance``), ``tau = heading.verify_tau_m`` -- after
+the candidate's yaw ``psi`` -- the ranges the scan measured must be the ranges the mesh gives
+along the same beams (a beam model: a point-to-surface distance alone rewards any pose whose
+points land near some wall, and a building is full of walls). For every candidate,
+:func:`verify` takes its MAP component (the highest density among its means), moves it by
 ``heading.verify_shift_steps`` translation-only point-to-point alignment steps against the
-mesh's closest points (``compute_closest_points``; points within ``verify_max_shift_m`` of a
-surface), because the component mean is a metre off the true position at times (the steps
-only score; the MoG's means are left as the network predicted them) -- and re-weights the
-candidates by
+mesh's closest points (Open3D ``compute_closest_points``; points within
+``verify_max_shift_m`` of a surface) -- the component mean is a metre off the true position
+at times -- and scores it by the mean of ``exp(-(r_map - r)^2 / (2 tau^2))`` over a subset of
+the scan's points (``r_map`` by ray casting, ``tau = heading.verify_tau_m``; the shifts only
+score: the MoG's means stay as the network predicted them). It re-weights the candidates by
 ``exp((s_m - max s) / heading.verify_temperature)``; the weights inside a candidate stay the
-network's. Roll and pitch are taken as zero (a few degrees, within ``tau`` for the near points
+network's. When no candidate scores ``heading.verify_min_score`` (every predicted position is
+off), the scores are noise and the gate's weights are kept. Roll and pitch are taken as zero (a few degrees, within ``tau`` for the near points
 that dominate a scan).
 """
 
@@ -33,23 +34,29 @@ VERIFY_SEED = 0
 def pose_scores(points: np.ndarray, positions: np.ndarray, yaws: np.ndarray, mesh_map,
                 tau_m: float, num_points: int, shift_steps: int = 0,
                 max_shift_m: float = 1.0) -> np.ndarray:
-    """Soft inlier score ``(H,)`` in [0, 1] of a sensor-frame scan at ``H`` poses
-    (``positions (H, 3)``, ``yaws (H,)``) against ``mesh_map`` (``MeshMap.distance``), after
-    ``shift_steps`` translation-only alignment steps (module docstring)."""
+    """Beam-model score ``(H,)`` in [0, 1] of a sensor-frame scan at ``H`` poses
+    (``positions (H, 3)``, ``yaws (H,)``) against ``mesh_map`` (module docstring): after
+    ``shift_steps`` translation-only alignment steps, the mean over the scan's points of
+    ``exp(-(r_map - r)^2 / (2 tau^2))``, ``r`` the measured range and ``r_map`` the range the
+    mesh gives along the same beam from the (shifted) hypothesised position."""
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) > num_points:
         pts = pts[np.random.default_rng(VERIFY_SEED).choice(len(pts), num_points,
                                                             replace=False)]
     h = len(positions)
-    world = np.einsum('hij,nj->hni', rotation_z(yaws), pts) + positions[:, None, :]
+    rng_m = np.linalg.norm(pts, axis=1)
+    pts, rng_m = pts[rng_m > 1e-6], rng_m[rng_m > 1e-6]
+    beams = np.einsum('hij,nj->hni', rotation_z(yaws), pts / rng_m[:, None])
+    origin = np.asarray(positions, dtype=np.float64).copy()
     for _ in range(shift_steps):
+        world = beams * rng_m[None, :, None] + origin[:, None, :]
         target = mesh_map.closest_points(world.reshape(-1, 3)).reshape(world.shape)
         r = target - world
         near = (np.linalg.norm(r, axis=2) < max_shift_m)[..., None]
-        shift = (r * near).sum(axis=1) / np.maximum(near.sum(axis=1), 1)
-        world = world + shift[:, None, :]
-    d = mesh_map.distance(world.reshape(-1, 3)).reshape(h, -1)
-    return np.exp(-0.5 * (d / tau_m) ** 2).mean(axis=1)
+        origin = origin + (r * near).sum(axis=1) / np.maximum(near.sum(axis=1), 1)
+    expected = mesh_map.cast_fans(origin, beams)
+    diff = np.where(np.isfinite(expected), expected - rng_m[None, :], np.inf)
+    return np.exp(-0.5 * (diff / tau_m) ** 2).mean(axis=1)
 
 
 def verify(mog: MoG, points: np.ndarray, mesh_map, hc: HeadingConfig) -> MoG:
@@ -66,6 +73,8 @@ def verify(mog: MoG, points: np.ndarray, mesh_map, hc: HeadingConfig) -> MoG:
     best[groups[heads]] = pose_scores(points, mog.means[heads], mog.yaws[heads], mesh_map,
                                       hc.verify_tau_m, hc.verify_points,
                                       hc.verify_shift_steps, hc.verify_max_shift_m)
+    if best.max() < hc.verify_min_score:
+        return mog      # no candidate fits the map: the scores say nothing, keep the gate's
     gain = np.exp((best - best.max()) / hc.verify_temperature)
     weights = mog.weights * gain[groups]
     return MoG(mog.means, mog.sigmas, weights / weights.sum(), mog.beta, yaws=mog.yaws,
