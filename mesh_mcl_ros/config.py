@@ -215,8 +215,9 @@ class HeadingConfig:
     #: Map verification of the candidates (``model.verify``; needs the mesh at run time,
     #: which the node, evaluation and demo have): soft inlier distance tau, metres, points
     #: scored per hypothesis, and the temperature of the candidate re-weighting
-    #: exp((s - s_max) / T) (scores are mean inlier shares in [0, 1]). ``verify`` off: the
-    #: gate alone picks.
+    #: exp((s - s_max) / T) (scores are mean beam likelihoods in [0, 1]). ``verify`` off: the
+    #: gate alone picks (read from the run's config by the node, evaluation and demo: e.g.
+    #: ``mesh-mcl evaluate ... --set heading.verify=false``).
     verify: bool = True
     verify_tau_m: float = 0.3
     verify_points: int = 256

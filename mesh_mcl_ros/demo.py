@@ -273,7 +273,8 @@ def load_model(path: Path, scene: DemoScene, cfg: Config, seed: int,
     from mesh_mcl_ros.model import ObservationModel
 
     model = ObservationModel.load(path, mesh_fingerprint=scene.building.mesh_map.fingerprint,
-                                  seed=seed, mesh_map=scene.building.mesh_map)
+                                  seed=seed, mesh_map=(scene.building.mesh_map
+                                                       if cfg.heading.verify else None))
     trained = getattr(model, 'config', None)
     if trained is not None:
         cfg.preprocess = dataclasses.replace(trained.preprocess)

@@ -440,7 +440,8 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
                               'model file (mesh-mcl export)')
         source = ObservationModel.load(config.node.model_file,
                                        mesh_fingerprint=building.mesh_map.fingerprint,
-                                       mesh_map=building.mesh_map)
+                                       mesh_map=(building.mesh_map if config.heading.verify
+                                                 else None))
         # the model file carries the preprocessing it was trained with; use it
         trained = getattr(source, 'config', None)
         if trained is not None and trained.preprocess != config.preprocess:

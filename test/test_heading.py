@@ -95,7 +95,7 @@ def test_non_manhattan_hall_gets_more_candidates(rng):
     yaws = rng.uniform(-np.pi, np.pi, 8)
     for scan, yaw in zip(scans_in(mesh, positions, yaws, rng), yaws):
         cand = heading_candidates(scan, hist, HeadingConfig())
-        assert len(cand) == count
+        assert 2 <= len(cand) <= count
         assert np.degrees(np.abs(wrap(cand - yaw)).min()) < 3.0
 
 

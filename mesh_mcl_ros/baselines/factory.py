@@ -49,7 +49,7 @@ def make_source(name: str, cfg: Config, building=None, rng: np.random.Generator 
                           f'{", ".join(SOURCE_NAMES)}')
     rng = rng if rng is not None else np.random.default_rng(cfg.eval.seed)
     if name in MODEL_HEADS:
-        return _load_model(name, model_path, building)
+        return _load_model(name, model_path, building, cfg.heading.verify)
     if building is None:
         raise ConfigError(f'source "{name}" is built from the building: pass building=')
     if name == 'random':
@@ -66,15 +66,17 @@ def make_source(name: str, cfg: Config, building=None, rng: np.random.Generator 
                                      rng, progress=progress)
 
 
-def _load_model(name: str, model_path: str | Path | None, building) -> ObservationSource:
+def _load_model(name: str, model_path: str | Path | None, building,
+                verify: bool = True) -> ObservationSource:
     if model_path is None:
         raise ConfigError(f'source "{name}" loads an exported model: pass model_path= '
                           '(made by "mesh-mcl train")')
     from mesh_mcl_ros.model import ObservationModel   # torch: imported only when needed
 
     fingerprint = building.mesh_map.fingerprint if building is not None else None
-    model = ObservationModel.load(model_path, mesh_fingerprint=fingerprint,
-                                  mesh_map=building.mesh_map if building is not None else None)
+    # heading candidates are checked against the map unless the run's heading.verify is off
+    mesh_map = building.mesh_map if building is not None and verify else None
+    model = ObservationModel.load(model_path, mesh_fingerprint=fingerprint, mesh_map=mesh_map)
     meta = getattr(model, 'metadata', None) or {}
     head = meta.get('head')
     if head is not None and head != MODEL_HEADS[name]:

@@ -12,8 +12,9 @@ into the map's yaw (``canonicalize``), and the yaw is searched at run time:
    scan's walls with the building's. The mesh histogram is first equalised
    (:func:`equalize`): every direction lobe is scaled to height 1, so that a wing whose walls
    hold a small share of the building's wall area is found as readily as the main
-   directions (otherwise a scan in the wing correlates best with the main walls): a Manhattan building gives two peaks 90 degrees apart,
-   a building with a wing at 30 degrees more. Every peak above ``peak_ratio`` times the
+   directions (otherwise a scan in the wing correlates best with the main walls). A
+   Manhattan building gives two peaks 90 degrees apart, a building with a wing at 30 degrees
+   more. Every peak above ``peak_ratio`` times the
    highest (at most ``max_candidates / 2`` of them, refined to sub-degree by a parabola) gives
    two candidate yaws, ``delta`` and ``delta + 180`` degrees. ``max_candidates = 0`` sizes the
    set from the building itself: twice the number of peaks of the mesh histogram's

@@ -15,8 +15,8 @@ the scan's points (``r_map`` by ray casting, ``tau = heading.verify_tau_m``; the
 score: the MoG's means stay as the network predicted them). It re-weights the candidates by
 ``exp((s_m - max s) / heading.verify_temperature)``; the weights inside a candidate stay the
 network's. When no candidate scores ``heading.verify_min_score`` (every predicted position is
-off), the scores are noise and the gate's weights are kept. Roll and pitch are taken as zero (a few degrees, within ``tau`` for the near points
-that dominate a scan).
+off), the scores are noise and the gate's weights are kept. Roll and pitch are taken as zero
+(a few degrees, within ``tau`` for the near points that dominate a scan).
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ def pose_scores(points: np.ndarray, positions: np.ndarray, yaws: np.ndarray, mes
     if len(pts) > num_points:
         pts = pts[np.random.default_rng(VERIFY_SEED).choice(len(pts), num_points,
                                                             replace=False)]
-    h = len(positions)
     rng_m = np.linalg.norm(pts, axis=1)
     pts, rng_m = pts[rng_m > 1e-6], rng_m[rng_m > 1e-6]
     beams = np.einsum('hij,nj->hni', rotation_z(yaws), pts / rng_m[:, None])
