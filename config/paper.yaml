@@ -16,6 +16,8 @@ train:
   cache_size: 0
   noise_scale_max: 1.0
   dropout_max: 0.0
+  clutter_variants: 0
+  clutter_fraction: 0.0
   lr: 0.0001
   schedule: constant
   warmup_steps: 0

@@ -20,6 +20,8 @@ train:
   cache_size: 20000
   noise_scale_max: 2.5
   dropout_max: 0.2
+  clutter_variants: 4
+  clutter_fraction: 0.5
   lr: 0.001
   schedule: cosine
   warmup_steps: 200

@@ -4,9 +4,11 @@ Ray casting and farthest-point grouping cost more than a small network's step on
 both are invariant to what the network needs varied most: the heading. So
 :func:`build_cache` simulates ``train.cache_size`` scans once (sensor frame, with their
 grouping indices, ground-truth position and yaw; noise domain-randomised per chunk of
-:data:`CHUNK` scans), and :class:`CachedBatches` draws batches from it with a fresh rotation
-about z per use -- rotating a sensor-frame scan about its own z axis leaves every distance,
-hence every farthest-point sample and ball, unchanged:
+:data:`CHUNK` scans, and a share ``train.clutter_fraction`` of the chunks simulated in one of
+``train.clutter_variants`` cluttered copies of the map, ``data.clutter_variants``), and
+:class:`CachedBatches` draws batches from it with a fresh rotation about z per use --
+rotating a sensor-frame scan about its own z axis leaves every distance, hence every
+farthest-point sample and ball, unchanged:
 
 * heading modes ``walls`` / ``uniform``: the scan is rotated by its true yaw plus
   ``U(-j, j)`` (``heading.train_jitter_deg``) -- the map-aligned frame the run-time heading
@@ -58,6 +60,7 @@ def cache_signature(cfg: Config, fingerprint: str) -> str:
               'sensor': cfg.to_dict()['sensor'], 'noise': cfg.to_dict()['noise'],
               'preprocess': cfg.to_dict()['preprocess'], 'poses': cfg.to_dict()['poses'],
               'noise_scale_max': cfg.train.noise_scale_max, 'dropout_max': cfg.train.dropout_max,
+              'clutter': [cfg.train.clutter_variants, cfg.train.clutter_fraction],
               'grouping': [m.sa_npoints, m.sa_radii, m.sa_nsamples]}
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()
 
@@ -69,12 +72,16 @@ def _simulate_chunk(scene: Scene, n: int, rng: np.random.Generator, cfg: Config
     scale = float(rng.uniform(1.0, max(tc.noise_scale_max, 1.0)))
     lo = cfg.noise.dropout_prob
     dropout = float(rng.uniform(lo, max(tc.dropout_max, lo)))
-    randomised = scene.simulate_noisy is not None and (scale != 1.0 or dropout != lo)
+    variant = -1
+    if scene.num_variants > 0 and rng.random() < tc.clutter_fraction:
+        variant = int(rng.integers(scene.num_variants))
+    randomised = scene.simulate_noisy is not None and (scale != 1.0 or dropout != lo
+                                                       or variant >= 0)
     for attempt in range(MAX_POSE_RETRIES + 1):
-        poses = scene.sample_poses(n, rng)
         try:
             if randomised:
-                return poses, scene.simulate_noisy(poses, rng, scale, dropout)
+                return scene.simulate_noisy(n, rng, scale, dropout, variant)
+            poses = scene.sample_poses(n, rng)
             return poses, scene.simulate(poses, rng)
         except InputError:
             if attempt == MAX_POSE_RETRIES:

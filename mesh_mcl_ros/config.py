@@ -228,6 +228,9 @@ class HeadingConfig:
     #: distance they use, metres.
     verify_shift_steps: int = 3
     verify_max_shift_m: float = 1.0
+    #: Verify every component (not only each candidate's best) and move the ones that fit
+    #: the map to their aligned position (``model.verify.verify``).
+    refine: bool = True
     #: Filter: std-dev of the heading kernel that weighs a particle by the candidate nearest
     #: its own yaw, degrees (0 ignores the particle's heading: positions only, as the paper).
     yaw_sigma_deg: float = 10.0
@@ -272,6 +275,13 @@ class TrainConfig:
     #: (domain randomisation; 1 and 0 switch it off).
     noise_scale_max: float = 2.5
     dropout_max: float = 0.2
+    #: Cached data only: this many cluttered copies of the map (pallets, crates, boxes,
+    #: scaffolds, people, added partition panels; alternately light and heavy density; the
+    #: map itself never changes), and the share of the cache simulated in one of them
+    #: (0 and 0 switch it off). Without it the apartment model's Recall@1 m fell from 0.50 on
+    #: map scans to 0.13 in the light as-built building.
+    clutter_variants: int = 4
+    clutter_fraction: float = 0.5
     #: Learning-rate schedule: ``constant`` (paper) or ``cosine`` (to lr_min_factor x lr at the
     #: last step, after ``warmup_steps`` of linear warm-up).
     schedule: str = 'cosine'

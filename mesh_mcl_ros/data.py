@@ -58,11 +58,14 @@ class Scene:
     fingerprint: str
     volume_m3: float
     bounds: np.ndarray
-    #: ``(poses, rng, noise_scale, dropout) -> scans``: :attr:`simulate` with the noise sigmas
-    #: scaled and another dropout probability (domain randomisation of the cached data);
-    #: None: not supported (``simulate`` is used).
-    simulate_noisy: Callable[[np.ndarray, np.random.Generator, float, float], np.ndarray] \
-        | None = None
+    #: ``(n, rng, noise_scale, dropout, variant) -> (poses (n, 7), scans)``: poses sampled
+    #: and simulated with the noise sigmas scaled, another dropout probability and, for
+    #: ``variant >= 0``, in the cluttered variant ``variant`` of the map (its own floors, so
+    #: that no pose is inside an item) -- the domain randomisation of the cached data; None:
+    #: not supported (``sample_poses`` + ``simulate`` are used).
+    simulate_noisy: Callable[..., tuple[np.ndarray, np.ndarray]] | None = None
+    #: Number of cluttered variants ``simulate_noisy`` knows (``train.clutter_variants``).
+    num_variants: int = 0
     #: The map's wall-direction histogram (``mesh.walls``), for the heading search.
     wall_histogram: np.ndarray | None = None
 
@@ -100,12 +103,17 @@ class BuildingSource:
         sim = LidarSimulator(building.mesh_map, pattern, noise)
         pre = self.cfg.preprocess
 
-        def simulate_noisy(poses: np.ndarray, rng: np.random.Generator, scale: float,
-                           dropout: float) -> np.ndarray:
+        variants = clutter_variants(self.mesh, self.cfg, self.cfg.train.clutter_variants)
+
+        def simulate_noisy(n: int, rng: np.random.Generator, scale: float, dropout: float,
+                           variant: int = -1) -> tuple[np.ndarray, np.ndarray]:
             varied = dataclasses.replace(
                 noise, direction_sigma_deg=noise.direction_sigma_deg * scale,
                 range_sigma_m=noise.range_sigma_m * scale, dropout_prob=dropout)
-            return LidarSimulator(building.mesh_map, pattern, varied).scan_batch(poses, rng, pre)
+            where = building if variant < 0 else variants[variant]
+            poses = where.sampler.sample(n, rng)
+            sim_v = LidarSimulator(where.mesh_map, pattern, varied)
+            return poses, sim_v.scan_batch(poses, rng, pre)
 
         return Scene(
             sample_poses=building.sampler.sample,
@@ -114,8 +122,29 @@ class BuildingSource:
             volume_m3=float(building.volume_m3),
             bounds=np.asarray(building.mesh_map.bounds, dtype=np.float64),
             simulate_noisy=simulate_noisy,
+            num_variants=len(variants),
             wall_histogram=mesh_wall_histogram(building.mesh_map.vertices,
                                                building.mesh_map.faces))
+
+
+#: Seeds of the cluttered training variants start here (the evaluation's as-built variants
+#: use ``eval.seed``, 1 by default: never one of these).
+CLUTTER_SEED_BASE = 10_000
+
+
+def clutter_variants(mesh: trimesh.Trimesh, cfg: Config, n: int) -> list:
+    """``n`` cluttered variants of the map (``mesh.Building`` each) for training: generic clutter
+    and added partition panels (``worlds.as_built`` on the bare mesh, without the world's
+    layout: no partition is removed, no door closed), alternately at the ``light`` and
+    ``heavy`` density, seeds ``CLUTTER_SEED_BASE + k``. The map itself is never changed."""
+    if n <= 0:
+        return []
+    from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.worlds.asbuilt import as_built
+
+    bare = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+    return [Building.from_mesh(as_built(bare, ('light', 'heavy')[k % 2],
+                                        CLUTTER_SEED_BASE + k), cfg) for k in range(n)]
 
 
 def batch_rng(seed: int, rank: int, epoch: int, step: int) -> np.random.Generator:

@@ -374,7 +374,15 @@ class Trainer:
             del batches
         model_path = None
         if lead and self.do_export:
-            model_path = self.export(self.out_dir / MODEL_NAME)
+            try:
+                model_path = self.export(self.out_dir / MODEL_NAME)
+            except Exception as exc:   # e.g. TorchScript reading edited sources mid-run
+                log.error('training finished, but the export failed (%s: %s); the weights '
+                          'are safe in %s: run "mesh-mcl export --checkpoint %s --out %s"',
+                          exc.__class__.__name__, str(exc).strip().splitlines()[0]
+                          if str(exc).strip() else '', self._checkpoint_path(),
+                          self._checkpoint_path(), self.out_dir / MODEL_NAME)
+                raise
         return TrainResult(self.out_dir, model_path, list(self.history),
                            count_parameters(self.net))
 

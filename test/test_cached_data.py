@@ -108,3 +108,27 @@ def test_cache_file_is_reused_only_for_the_same_recipe(tmp_path):
     cfg.train.cache_size = 24
     third = load_or_build_cache(path, scene, cfg, progress=False)
     assert len(third['points']) == 24
+
+
+def test_cluttered_variants_feed_the_cache_and_leave_the_map_alone():
+    import trimesh
+
+    from mesh_mcl_ros.data import BuildingSource, clutter_variants
+
+    room = trimesh.creation.box(extents=(12.0, 9.0, 3.0))
+    room.apply_translation((6.0, 4.5, 1.5))
+    room.invert()                          # a room: normals point inside
+    cfg = cache_config(cache_size=64, clutter_variants=2, clutter_fraction=1.0)
+    faces = len(room.faces)
+    variants = clutter_variants(room, cfg, 2)
+    assert len(room.faces) == faces                       # the map is untouched
+    assert all(len(v.mesh_map.faces) > faces for v in variants)
+    assert variants[0].mesh_map.fingerprint != variants[1].mesh_map.fingerprint
+    scene = BuildingSource(room, cfg).build()
+    assert scene.num_variants == 2
+    cache = build_cache(scene, cfg, progress=False)
+    assert cache['points'].shape == (64, cfg.model.num_points, 3)
+    r = np.linalg.norm(cache['points'], axis=2)
+    assert r.min() >= cfg.preprocess.min_range_m - 1e-4
+    # scans taken among the clutter see nearer surfaces than the empty room allows
+    assert np.median(r) < 6.0

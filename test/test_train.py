@@ -351,3 +351,20 @@ def test_cli_train_and_export_a_mesh_file(tmp_path, capsys):
     assert cli.main(['export', '--checkpoint', str(tmp_path / 'bad.pt'),
                      '--out', str(tmp_path / 'x.pt')]) == 1
     assert 'not a readable checkpoint' in capsys.readouterr().err
+
+
+def test_training_curves_plot_compares_runs_over_wall_clock(tmp_path):
+    from mesh_mcl_ros.plots.training_curves import main, read_log
+
+    for name, secs in (('a', 60.0), ('b', 120.0)):
+        (tmp_path / f'{name}.csv').write_text(
+            'epoch,seconds,val_recall@1,val_mean_error_m\n'
+            f'1,{secs},0.1,5.0\n2,{secs},0.4,2.5\n')
+    log = read_log(tmp_path / 'b.csv')
+    np.testing.assert_allclose(np.cumsum(log['seconds']) / 60.0, [2.0, 4.0])
+    out = tmp_path / 'curves.png'
+    assert main(['--run', f'a={tmp_path / "a.csv"}', '--run', f'b={tmp_path / "b.csv"}',
+                 '--offset-min', 'b=2.5', '--out', str(out)]) == 0
+    assert out.stat().st_size > 10_000
+    with pytest.raises(SystemExit):
+        main(['--run', 'no-equals-sign', '--out', str(out)])

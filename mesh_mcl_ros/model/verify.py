@@ -33,12 +33,13 @@ VERIFY_SEED = 0
 
 def pose_scores(points: np.ndarray, positions: np.ndarray, yaws: np.ndarray, mesh_map,
                 tau_m: float, num_points: int, shift_steps: int = 0,
-                max_shift_m: float = 1.0) -> np.ndarray:
+                max_shift_m: float = 1.0, return_positions: bool = False):
     """Beam-model score ``(H,)`` in [0, 1] of a sensor-frame scan at ``H`` poses
     (``positions (H, 3)``, ``yaws (H,)``) against ``mesh_map`` (module docstring): after
     ``shift_steps`` translation-only alignment steps, the mean over the scan's points of
     ``exp(-(r_map - r)^2 / (2 tau^2))``, ``r`` the measured range and ``r_map`` the range the
-    mesh gives along the same beam from the (shifted) hypothesised position."""
+    mesh gives along the same beam from the (shifted) hypothesised position;
+    ``return_positions``: also the shifted positions ``(H, 3)``."""
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) > num_points:
         pts = pts[np.random.default_rng(VERIFY_SEED).choice(len(pts), num_points,
@@ -55,15 +56,34 @@ def pose_scores(points: np.ndarray, positions: np.ndarray, yaws: np.ndarray, mes
         origin = origin + (r * near).sum(axis=1) / np.maximum(near.sum(axis=1), 1)
     expected = mesh_map.cast_fans(origin, beams)
     diff = np.where(np.isfinite(expected), expected - rng_m[None, :], np.inf)
-    return np.exp(-0.5 * (diff / tau_m) ** 2).mean(axis=1)
+    scores = np.exp(-0.5 * (diff / tau_m) ** 2).mean(axis=1)
+    return (scores, origin) if return_positions else scores
 
 
 def verify(mog: MoG, points: np.ndarray, mesh_map, hc: HeadingConfig) -> MoG:
-    """``mog`` (grouped by candidate) with the candidate weights re-scored against the map
-    (module docstring); a MoG without groups is returned unchanged."""
+    """``mog`` (grouped by candidate) re-scored against the map (module docstring); a MoG
+    without groups is returned unchanged.
+
+    ``heading.refine`` on: every component is aligned and scored, a component that fits
+    (score >= ``verify_min_score``) moves to its aligned position, and every component's
+    weight is multiplied by ``exp((s_i - max s) / verify_temperature)`` -- the network
+    proposes, the map disposes. Off: only each candidate's MAP component is scored, and the
+    candidates are re-weighted as a whole; the means stay the network's.
+    """
     if mog.groups is None or mog.yaws is None or mesh_map is None:
         return mog
     groups = mog.groups
+    if hc.refine:
+        scores, moved = pose_scores(points, mog.means, mog.yaws, mesh_map, hc.verify_tau_m,
+                                    hc.verify_points, hc.verify_shift_steps,
+                                    hc.verify_max_shift_m, return_positions=True)
+        if scores.max() < hc.verify_min_score:
+            return mog
+        fits = scores >= hc.verify_min_score
+        means = np.where(fits[:, None], moved, mog.means)
+        weights = mog.weights * np.exp((scores - scores.max()) / hc.verify_temperature)
+        return MoG(means, mog.sigmas, weights / weights.sum(), mog.beta, yaws=mog.yaws,
+                   yaw_sigma=mog.yaw_sigma, groups=groups)
     n = int(groups.max()) + 1
     dens = mog.log_likelihood(mog.means)
     heads = np.array([np.flatnonzero(groups == g)[np.argmax(dens[groups == g])]
