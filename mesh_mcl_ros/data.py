@@ -29,7 +29,7 @@ from torch.utils.data import get_worker_info, IterableDataset
 import trimesh
 
 from mesh_mcl_ros.config import Config, ModelConfig
-from mesh_mcl_ros.errors import InputError
+from mesh_mcl_ros.errors import InputError, MeshMclError
 from mesh_mcl_ros.model.grouping import group_batch
 
 log = logging.getLogger(__name__)
@@ -143,8 +143,13 @@ def clutter_variants(mesh: trimesh.Trimesh, cfg: Config, n: int) -> list:
     from mesh_mcl_ros.worlds.asbuilt import as_built
 
     bare = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
-    return [Building.from_mesh(as_built(bare, ('light', 'heavy')[k % 2],
-                                        CLUTTER_SEED_BASE + k), cfg) for k in range(n)]
+    try:
+        return [Building.from_mesh(as_built(bare, ('light', 'heavy')[k % 2],
+                                            CLUTTER_SEED_BASE + k), cfg) for k in range(n)]
+    except MeshMclError as exc:   # e.g. the clutter placement finds no floor in this mesh
+        log.warning('no cluttered training variants for this mesh (%s); training on the '
+                    'bare map only (train.clutter_variants=0 silences this)', exc)
+        return []
 
 
 def batch_rng(seed: int, rank: int, epoch: int, step: int) -> np.random.Generator:

@@ -253,7 +253,8 @@ def test_factory_checks_the_model_kind(monkeypatch):
 
     loaded = {}
     monkeypatch.setattr(observation.ObservationModel, 'load',
-                        classmethod(lambda cls, path, mesh_fingerprint=None: loaded[path]))
+                        classmethod(lambda cls, path, mesh_fingerprint=None, mesh_map=None:
+                                    loaded[path]))
     loaded.update(plain=Stub('decoder', False), conf=Stub('decoder', True),
                   diff=Stub('diffusion', False))
     cfg = Config()

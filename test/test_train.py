@@ -331,7 +331,8 @@ def test_cli_train_and_export_a_mesh_file(tmp_path, capsys):
             'model.d_model=32', 'model.num_heads=2', 'model.num_layers=1',
             'model.dim_feedforward=64', 'model.num_points=256', 'preprocess.num_points=256',
             'sensor.sim_azimuth_steps=90', 'train.val_size=8', 'train.batch_size=4',
-            'train.num_workers=0', 'train.torch_threads=1', 'floors.check_normals=false']
+            'train.num_workers=0', 'train.torch_threads=1', 'floors.check_normals=false',
+            'train.cache_size=64', 'train.clutter_variants=1']
     out = tmp_path / 'run'
     rc = cli.main(['train', '--mesh', str(tmp_path / 'box.ply'), '--out', str(out),
                    '--epochs', '1', '--steps-per-epoch', '2', '--set', *tiny, '--json'])
