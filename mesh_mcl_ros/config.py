@@ -229,8 +229,10 @@ class HeadingConfig:
     verify_shift_steps: int = 3
     verify_max_shift_m: float = 1.0
     #: Verify every component (not only each candidate's best) and move the ones that fit
-    #: the map to their aligned position (``model.verify.verify``).
-    refine: bool = True
+    #: the map to their aligned position (``model.verify.verify``). Off by default: on the
+    #: no-clutter apartment model it changed place recognition Recall@1 m by +0.01 and MCL
+    #: Continuous by -0.01 for 9.5 of the call's 40.4 ms (all 20 components scored).
+    refine: bool = False
     #: Filter: std-dev of the heading kernel that weighs a particle by the candidate nearest
     #: its own yaw, degrees (0 ignores the particle's heading: positions only, as the paper).
     yaw_sigma_deg: float = 10.0

@@ -243,7 +243,7 @@ class Trainer:
             'mesh_fingerprint': self.scene.fingerprint,
             'volume_m3': self.scene.volume_m3,
             'wall_histogram': torch.as_tensor(
-                self._wall_histogram() if self._wall_histogram() is not None else []),
+                [] if (hist := self._wall_histogram()) is None else hist),
         }
         path = self._checkpoint_path()
         tmp = path.with_name(path.name + '.tmp')

@@ -10,18 +10,14 @@ from mesh_mcl_ros.cached_data import (build_cache, CachedBatches, load_or_build_
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.model.grouping import gather_points
 from mesh_mcl_ros.model.heading import rotation_z, wrap
-from test_model import tiny_model_config
-from test_train import BoxRoomSource
+from test_train import BoxRoomSource, tiny_config
 
 
 def cache_config(**train) -> Config:
-    cfg = Config()
-    cfg.model = tiny_model_config()
+    """The trainer tests' tiny config with a 40-scan cache and the heading-canonical mode."""
+    cfg = tiny_config(**{'cache_size': 40, 'batch_size': 8, **train})
     cfg.preprocess.num_points = cfg.model.num_points
-    cfg.train.cache_size = 40
-    cfg.train.batch_size = 8
-    for k, v in train.items():
-        setattr(cfg.train, k, v)
+    cfg.heading.mode = 'walls'
     return cfg
 
 
