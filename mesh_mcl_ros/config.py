@@ -284,6 +284,11 @@ class TrainConfig:
     #: map scans to 0.13 in the light as-built building.
     clutter_variants: int = 4
     clutter_fraction: float = 0.5
+    #: Cached data only: when the mesh carries a layout (the benchmark worlds; meshes without
+    #: one get clutter only), the cluttered copies also remove partitions and close doors
+    #: drawn at random as the as-built levels do (seeds never the evaluation's) -- a building
+    #: that differs from its map the way real sites do, not the evaluation's own edits.
+    layout_edits: bool = True
     #: Learning-rate schedule: ``constant`` (paper) or ``cosine`` (to lr_min_factor x lr at the
     #: last step, after ``warmup_steps`` of linear warm-up).
     schedule: str = 'cosine'
@@ -342,6 +347,33 @@ class FilterConfig:
     init_sigma_z_m: float = 0.1
     init_sigma_yaw_deg: float = 15.0
     init_sigma_roll_pitch_deg: float = 2.0
+    #: Map mode (``filter.map_likelihood``; beyond the paper, which weighs by the MoG alone):
+    #: wherever the filter has the map mesh (node, localize-bag, demo, the evaluation's
+    #: ``+map`` rows) the weights are also multiplied by a tempered beam model of the scan in
+    #: the mesh (``filter.map_likelihood`` module), and the MoG becomes mainly the proposal:
+    #: kappa ``map_kappa_s2r`` instead of ``kappa_s2r``, ``map_inject_k`` injected poses
+    #: scattered around the MoG means by ``map_inject_sigma_*``. Without a mesh (and with
+    #: ``false``) the filter is the paper's. Chosen on evaluation seed 2 (apartment, light
+    #: as-built; issue 9 note), reported on seed 1.
+    map_likelihood: bool = True
+    map_kappa_s2r: float = 0.0
+    map_inject_k: int = 100
+    map_inject_sigma_xy_m: float = 2.5
+    map_inject_sigma_yaw_deg: float = 3.0
+    #: Beam model: ``map_beams`` scan beams per update; range sigma ``map_sigma_m +
+    #: map_sigma_per_m * r``; ``map_hit_weight`` of the mass on the hit, the rest uniform over
+    #: ``map_max_range_m`` (clutter, changed walls); log-likelihood times ``map_weight``
+    #: (neighbouring beams are not independent).
+    map_beams: int = 64
+    map_sigma_m: float = 0.1
+    map_sigma_per_m: float = 0.05
+    map_hit_weight: float = 0.7
+    map_max_range_m: float = 20.0
+    map_weight: float = 0.2
+    #: The map term is left out of a step when no particle explains this share of the beams
+    #: by the hit term (the scan fits nowhere: an as-built change in front of the sensor;
+    #: weighing by it then only scatters the particles). 0: never left out.
+    map_min_inliers: float = 0.7
 
 
 @dataclass

@@ -134,17 +134,22 @@ CLUTTER_SEED_BASE = 10_000
 
 def clutter_variants(mesh: trimesh.Trimesh, cfg: Config, n: int) -> list:
     """``n`` cluttered variants of the map (``mesh.Building`` each) for training: generic clutter
-    and added partition panels (``worlds.as_built`` on the bare mesh, without the world's
-    layout: no partition is removed, no door closed), alternately at the ``light`` and
-    ``heavy`` density, seeds ``CLUTTER_SEED_BASE + k``. The map itself is never changed."""
+    and added partition panels (``worlds.as_built``; with ``train.layout_edits`` and a mesh
+    that carries a layout also removed partitions and closed doors), alternately at the
+    ``light`` and ``heavy`` density, seeds ``CLUTTER_SEED_BASE + k``. The map itself is never
+    changed."""
     if n <= 0:
         return []
     from mesh_mcl_ros.mesh import Building
     from mesh_mcl_ros.worlds.asbuilt import as_built
+    from mesh_mcl_ros.worlds.primitives import LAYOUT_KEY, PARTS_KEY
 
-    bare = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+    base = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+    if cfg.train.layout_edits:   # the layout (parts, doors) lets as_built edit partitions/doors
+        base.metadata.update({k: v for k, v in mesh.metadata.items()
+                              if k in (PARTS_KEY, LAYOUT_KEY)})
     try:
-        return [Building.from_mesh(as_built(bare, ('light', 'heavy')[k % 2],
+        return [Building.from_mesh(as_built(base, ('light', 'heavy')[k % 2],
                                             CLUTTER_SEED_BASE + k), cfg) for k in range(n)]
     except MeshMclError as exc:   # e.g. the clutter placement finds no floor in this mesh
         log.warning('no cluttered training variants for this mesh (%s); training on the '

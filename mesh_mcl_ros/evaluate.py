@@ -44,6 +44,8 @@ QUICK_OVERRIDES = {
     'eval.recovery_trials': 4,
     'eval.recovery_budget_steps': 15,
 }
+#: Rows of the map-mode filter (``filter.map_likelihood``) are named ``<method>+map``.
+MAP_SUFFIX = '+map'
 #: Methods drawn in the particle-snapshot plots, first present wins.
 SNAPSHOT_PREFERENCE = ('decoder_conf', 'decoder', 'diffusion', 'scancontext', 'random')
 
@@ -75,16 +77,16 @@ class EvaluationResult:
     def to_json(self) -> dict[str, Any]:
         """The DESIGN.md object (plain floats, ``None`` for undefined means)."""
         def table(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-            return {m: summarize_errors(errors[m], self.radii_m) for m in self.methods}
+            return {m: summarize_errors(e, self.radii_m) for m, e in errors.items()}
 
         return {
-            'place_recognition': table(self.place_errors),
+            'place_recognition': table({m: self.place_errors[m] for m in self.methods}),
             'mcl': {
                 'continuous': table({m: r.all_errors() for m, r in self.continuous.items()}),
                 'reinit': table({m: r.all_errors() for m, r in self.reinit.items()}),
             },
-            'recovery': {m: {k: run.summary() for k, run in self.recovery[m].items()}
-                         for m in self.methods},
+            'recovery': {m: {k: run.summary() for k, run in runs.items()}
+                         for m, runs in self.recovery.items()},
             'meta': self.meta,
         }
 
@@ -139,22 +141,36 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         log.warning('filter.inject_k = 0: the recovery runs "with injection" inject nothing')
 
     pr, betas, cont, reinit, recovery = {}, {}, {}, {}, {}
+    map_cont, map_reinit, map_recovery = {}, {}, {}
     for method in methods:
         name = method.name
         preds = predict_all(method, sequences, progress)
         pr[name] = place_errors(preds, sequences)
         betas[name] = preds.betas()
-        cont[name] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
-                              snap_steps if name == snap_method else None, progress)
-        reinit[name] = run_mode(method, preds, sequences, cfg, sampler, seed, ev.reinit_every,
-                                progress=progress)
-        recovery[name] = {
-            label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed, k,
-                                progress)
-            for label, k in (('with_injection', cfg.filter.inject_k), ('without_injection', 0))
-        }
-        log.info('%s: place recognition mean error %.2f m, continuous %.2f m', name,
-                 float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())))
+        # the paper's filter (MoG weights only), then -- filter.map_likelihood -- map mode
+        for mesh_map, c, r, rec, key in (
+                (None, cont, reinit, recovery, name),
+                (map_building.mesh_map, map_cont, map_reinit, map_recovery,
+                 name + MAP_SUFFIX)):
+            if mesh_map is not None and not cfg.filter.map_likelihood:
+                continue
+            c[key] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
+                              snap_steps if key == snap_method else None, progress, mesh_map)
+            r[key] = run_mode(method, preds, sequences, cfg, sampler, seed, ev.reinit_every,
+                              progress=progress, mesh_map=mesh_map)
+            rec[key] = {
+                label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed, k,
+                                    progress, mesh_map)
+                for label, k in (('with_injection', cfg.filter.inject_k),
+                                 ('without_injection', 0))
+            }
+        log.info('%s: place recognition mean error %.2f m, continuous %.2f m%s', name,
+                 float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())),
+                 f', map mode {float(np.mean(map_cont[name + MAP_SUFFIX].all_errors())):.2f} m'
+                 if name + MAP_SUFFIX in map_cont else '')
+    cont.update(map_cont)
+    reinit.update(map_reinit)
+    recovery.update(map_recovery)
 
     names = [m.name for m in methods]
     info = {
@@ -171,6 +187,7 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         'recovery': {'trials': len(trials), 'budget_steps': ev.recovery_budget_steps,
                      'radius_m': ev.recovery_radius_m, 'inject_k': cfg.filter.inject_k},
         'snapshot_method': snap_method,
+        'map_likelihood': bool(cfg.filter.map_likelihood),
         'elapsed_s': round(time.perf_counter() - t0, 2),
     }
     info.update(meta or {})

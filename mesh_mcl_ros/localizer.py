@@ -231,7 +231,7 @@ class Localizer:
     """
 
     def __init__(self, config: Config, source: ObservationSource, init_sampler: InitSampler,
-                 rng: np.random.Generator, log: Any = None) -> None:
+                 rng: np.random.Generator, log: Any = None, mesh_map: Any = None) -> None:
         validate_config(config)
         self.config = config
         self.source = source
@@ -241,7 +241,13 @@ class Localizer:
         self.extrinsic = np.asarray(config.node.lidar_extrinsic, dtype=np.float64)
         self.extrinsic[3:] /= np.linalg.norm(self.extrinsic[3:])
         self._identity_extrinsic = bool(np.allclose(self.extrinsic, geometry.IDENTITY))
-        self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng)
+        map_model = None
+        if mesh_map is not None and config.filter.map_likelihood:
+            from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+
+            map_model = BeamLikelihood(mesh_map, config.filter, rng)
+        self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng,
+                                     map_model=map_model)
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
         self.counters = Counters()
         self._reset_lock = threading.Lock()
@@ -306,7 +312,7 @@ class Localizer:
         t_model = time.perf_counter()
         mog = self.source.predict(points)
         model_ms = (time.perf_counter() - t_model) * 1e3
-        estimate, n_eff = self._filter_step(stamp, odom, mog)
+        estimate, n_eff = self._filter_step(stamp, odom, mog, points)
         self._last_stamp, self._last_odom, self._force_update = stamp, odom, False
         self.counters.updates += 1
         sensor_pose = geometry.make_pose(estimate.position, estimate.quat)
@@ -382,8 +388,10 @@ class Localizer:
             return False
         return True
 
-    def _filter_step(self, stamp: float, odom: np.ndarray, mog: MoG) -> tuple[Estimate, float]:
-        """predict -> weigh -> resample -> inject -> estimate (paper Sec. III-E)."""
+    def _filter_step(self, stamp: float, odom: np.ndarray, mog: MoG,
+                     points: np.ndarray) -> tuple[Estimate, float]:
+        """predict -> weigh (MoG, and the scan in the mesh in map mode) -> resample -> inject
+        -> estimate (paper Sec. III-E)."""
         f = self.filter
         if self._last_odom is not None:
             # LiDAR motion: T_ls^-1 * (T_ob0^-1 T_ob1) * T_ls with T_ls the extrinsic.
@@ -391,7 +399,7 @@ class Localizer:
             s1 = geometry.compose(odom, self.extrinsic)
             dt = min(stamp - self._last_stamp, self.config.node.max_predict_dt_s)
             f.predict(geometry.relative(s0, s1), dt)
-        f.update(mog)
+        f.update(mog, points)
         n_eff = float(f.n_eff)
         f.resample()
         f.inject(mog)
@@ -423,7 +431,8 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
     """The core-object factory of the node and ``localize-bag``; injected objects win.
 
     Without injections it loads ``node.mesh_file`` into a Building (initial particles from its
-    pose sampler, as the training poses) and ``node.model_file`` as the observation model,
+    pose sampler, as the training poses; its mesh for the map likelihood of
+    ``filter.map_likelihood``) and ``node.model_file`` as the observation model,
     checked against the mesh fingerprint; ``config.preprocess`` then becomes the model's own
     (the one it was trained with). ``rng`` defaults to ``default_rng(node.seed)``.
     """
@@ -448,7 +457,9 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
             (log or logging.getLogger(__name__)).info(
                 f'using the preprocessing of {config.node.model_file}: {trained.preprocess}')
             config.preprocess = dataclasses.replace(trained.preprocess)
-    return Localizer(config, source, init_sampler, rng, log=log)
+    mesh_map = building.mesh_map if building is not None and config.filter.map_likelihood \
+        else None
+    return Localizer(config, source, init_sampler, rng, log=log, mesh_map=mesh_map)
 
 
 @dataclass

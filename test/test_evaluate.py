@@ -168,10 +168,15 @@ def test_json_has_exactly_the_design_keys(setup):
     out = json.loads(json.dumps(result.to_json()))       # plain JSON types only
     assert set(out) == {'place_recognition', 'mcl', 'recovery', 'meta'}
     assert set(out['mcl']) == {'continuous', 'reinit'}
+    assert set(out['place_recognition']) == {'decoder_conf', 'random'}
     for table in (out['place_recognition'], out['mcl']['continuous'], out['mcl']['reinit']):
-        assert set(table) == {'decoder_conf', 'random'}
+        # MCL: the paper's filter and the map-mode rows (filter.map_likelihood, on by default)
+        assert set(table) <= {'decoder_conf', 'random', 'decoder_conf+map', 'random+map'}
         for row in table.values():
             assert list(row) == METRIC_KEYS
+    assert set(out['mcl']['continuous']) == {'decoder_conf', 'random', 'decoder_conf+map',
+                                             'random+map'}
+    assert set(out['recovery']) == set(out['mcl']['continuous'])
     assert 'diffusion' not in out['place_recognition']
     assert out['meta']['missing'] == {'diffusion': 'no file'}
     for runs in out['recovery'].values():

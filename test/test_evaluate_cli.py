@@ -67,7 +67,10 @@ def test_cli_reports_only_given_models(files, capsys):
     printed = json.loads(capsys.readouterr().out)          # stdout is only the JSON
     assert printed == json.loads((out / 'results.json').read_text())
     assert set(printed['place_recognition']) == {'random', 'scancontext', 'decoder_conf'}
-    assert set(printed['mcl']['continuous']) == {'random', 'scancontext', 'decoder_conf'}
+    plain = {'random', 'scancontext', 'decoder_conf'}
+    assert set(printed['mcl']['continuous']) == plain | {m + '+map' for m in plain}
+    assert 'Transformer Decoder w/ Confidence Pred. + map likelihood' \
+        in (out / 'tables.md').read_text()
     assert set(printed['meta']['missing']) == {'decoder', 'diffusion'}
     assert printed['meta']['seed'] == 3 and printed['meta']['as_built'] == 'none'
     assert printed['meta']['reinit_scored_steps'] == [10]

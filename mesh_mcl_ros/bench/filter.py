@@ -14,6 +14,10 @@
   at its configured 100).
 * ``filter_part_*_ms_p50``: the parts of the N = 1000 step; ``dbscan_sklearn_ms_p50`` vs
   ``dbscan_grid_ms_p50`` on the same converged particle set, side by side.
+* ``map_likelihood_ms_p50``: the beam likelihood of map mode (``filter.map_likelihood``:
+  ``filter.map_beams`` beams of a simulated scan cast from N = 1000 particles, one Open3D call);
+  ``filter_step_map_ms_p50``: a whole map-mode step (``map_inject_k`` scattered injection) on
+  the same particles, next to ``filter_part_weigh_resample_inject_ms_p50`` of the paper's.
 * ``scancontext_query_ms_p50``: one query (descriptor of a 4096-point scan, ring-key KD-tree,
   10 candidates x 60 shifts) against a database of ``eval.scancontext_db_size`` scans simulated
   in the same world (``--quick``: 200 scans).
@@ -160,6 +164,29 @@ def _parts(cfg: Config, pf, mog, repeats: int) -> dict[str, float]:
     return out
 
 
+def _map_mode(cfg: Config, building, pf, mog, repeats: int) -> dict[str, float]:
+    """Median ms of the map likelihood and of a map-mode step on the filter's particles."""
+    from mesh_mcl_ros.filter import ParticleFilter
+    from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    rng = np.random.default_rng(5)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    scan = sim.scan_batch(building.sampler.sample(1, rng), rng, cfg.preprocess)[0]
+    lik = BeamLikelihood(building.mesh_map, cfg.filter, rng)
+    state = pf.particles.copy()
+    mapped = ParticleFilter(cfg.filter, cfg.motion, building.sampler.sample, rng,
+                            map_model=lik)
+
+    def step() -> None:
+        mapped.particles, mapped.weights = state.copy(), np.full(len(state), 1 / len(state))
+        mapped.step(geometry.IDENTITY, 0.0, mog, scan)
+
+    return {'map_likelihood_ms_p50': median_ms(lambda: lik.log_likelihood(state, scan),
+                                               repeats),
+            'filter_step_map_ms_p50': median_ms(step, repeats)}
+
+
 def _scancontext_query(cfg: Config, building, quick: bool) -> dict[str, float]:
     from mesh_mcl_ros.baselines import ScanContextBaseline
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
@@ -200,6 +227,7 @@ def run(quick: bool) -> dict:
     }
     mog = _mogs(building, pf.particles[:1], np.random.default_rng(9))[0]
     out.update(_parts(cfg, pf, mog, 10 if quick else 30))
+    out.update(_map_mode(cfg, building, pf, mog, 10 if quick else 30))
     big = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter,
                                                               num_particles=100_000))
     t_big, c_big, _, _ = _run_filter(big, building, 4 if quick else 12, 0)

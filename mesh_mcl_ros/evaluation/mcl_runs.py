@@ -62,12 +62,17 @@ def filter_config(method: Method, cfg: FilterConfig, **changes) -> FilterConfig:
 
 
 def make_filter(method: Method, cfg: Config, init_sampler: InitSampler,
-                rng: np.random.Generator, **filter_changes):
-    """A fresh ``filter.ParticleFilter`` for ``method`` (``filter_changes`` edit its section)."""
+                rng: np.random.Generator, mesh_map=None, **filter_changes):
+    """A fresh ``filter.ParticleFilter`` for ``method`` (``filter_changes`` edit its section);
+    with ``filter.map_likelihood`` and the map's ``mesh_map`` it also weighs by the scan's
+    beam likelihood in the mesh (``filter.map_likelihood``)."""
     from mesh_mcl_ros.filter import ParticleFilter
+    from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 
-    return ParticleFilter(filter_config(method, cfg.filter, **filter_changes), cfg.motion,
-                          init_sampler, rng)
+    fc = filter_config(method, cfg.filter, **filter_changes)
+    map_model = BeamLikelihood(mesh_map, fc, rng) \
+        if fc.map_likelihood and mesh_map is not None else None
+    return ParticleFilter(fc, cfg.motion, init_sampler, rng, map_model=map_model)
 
 
 def step_inputs(seq: QuerySequence, t: int, fresh: bool) -> tuple[np.ndarray, float]:
@@ -81,12 +86,13 @@ def step_inputs(seq: QuerySequence, t: int, fresh: bool) -> tuple[np.ndarray, fl
 def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence], cfg: Config,
              init_sampler: InitSampler, seed: int, reinit_every: int | None,
              snapshot_sequences: dict[int, list[int]] | None = None,
-             progress: bool = True) -> ModeRun:
+             progress: bool = True, mesh_map=None) -> ModeRun:
     """Run one method through every sequence.
 
     reinit_every: None for *Continuous* (scored every step), R for *Reinit* (initialised at
     steps 1, R+1, 2R+1, ..., scored at steps R, 2R, ...). snapshot_sequences: ``{s: [steps]}``
-    1-based steps of sequence s whose particles are kept for plots.
+    1-based steps of sequence s whose particles are kept for plots. mesh_map: the map's
+    ``MeshMap`` for ``filter.map_likelihood`` (the query scans are then weighed in it too).
     """
     stream = CONTINUOUS_STREAM if reinit_every is None else REINIT_STREAM
     snapshot_sequences = snapshot_sequences or {}
@@ -96,7 +102,8 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
     with tqdm(total=total, desc=f'mcl {mode} {method.name}', unit='step',
               disable=not progress) as bar:
         for s, seq in enumerate(sequences):
-            pf = make_filter(method, cfg, init_sampler, np.random.default_rng([seed, stream, s]))
+            pf = make_filter(method, cfg, init_sampler, np.random.default_rng([seed, stream, s]),
+                             mesh_map)
             steps, errors, snaps = [], [], []
             wanted = set(snapshot_sequences.get(s, ()))
             for t in range(len(seq)):
@@ -104,7 +111,7 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
                 if fresh and t > 0:  # the constructor initialised it for t = 0
                     pf.initialize()
                 delta, dt = step_inputs(seq, t, fresh)
-                est = pf.step(delta, dt, preds.mogs[s][t])
+                est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])
                 step = t + 1
                 position = np.asarray(est.position, float)
                 if reinit_every is None or step % reinit_every == 0:

@@ -108,21 +108,22 @@ def collapse(pf, trial: Trial, truth_pose: np.ndarray, jitter_m: float,
 
 def run_recovery(method: Method, preds: Predictions, sequences: list[QuerySequence],
                  trials: list[Trial], cfg: Config, init_sampler: InitSampler, seed: int,
-                 inject_k: int, progress: bool = True) -> RecoveryRun:
-    """Run every trial for ``method`` with ``filter.inject_k = inject_k``."""
+                 inject_k: int, progress: bool = True, mesh_map=None) -> RecoveryRun:
+    """Run every trial for ``method`` with ``filter.inject_k = inject_k`` (``mesh_map``: see
+    ``run_mode``)."""
     radius = cfg.eval.recovery_radius_m
     out: list[int | None] = []
     label = f'recovery {method.name} k={inject_k}'
     for i, trial in enumerate(tqdm(trials, desc=label, unit='trial', disable=not progress)):
         seq = sequences[trial.sequence]
         rng = np.random.default_rng([seed, RECOVERY_STREAM, i])
-        pf = make_filter(method, cfg, init_sampler, rng, inject_k=inject_k)
+        pf = make_filter(method, cfg, init_sampler, rng, mesh_map, inject_k=inject_k)
         collapse(pf, trial, seq.truth[trial.start], cfg.eval.recovery_jitter_m, rng)
         errors = np.empty(trial.budget)
         for k in range(trial.budget):
             t = trial.start + k
             delta, dt = step_inputs(seq, t, fresh=k == 0)
-            est = pf.step(delta, dt, preds.mogs[trial.sequence][t])
+            est = pf.step(delta, dt, preds.mogs[trial.sequence][t], seq.scans[t])
             errors[k] = np.linalg.norm(np.asarray(est.position, float) - seq.truth[t, :3])
         recovered = steps_to_recover(errors, radius)
         out.append(recovered)

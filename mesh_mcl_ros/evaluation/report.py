@@ -23,6 +23,8 @@ FIG5_PREFERENCE = ('decoder_conf', 'decoder', 'diffusion', 'scancontext', 'rando
 
 
 def _label(method: str) -> str:
+    if method.endswith('+map'):    # evaluate.MAP_SUFFIX: the map-mode filter's rows
+        return f'{METHOD_LABELS.get(method[:-4], method[:-4])} + map likelihood'
     return METHOD_LABELS.get(method, method)
 
 
@@ -193,6 +195,6 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
         {'place recognition': result.place_errors,
          'MCL continuous': {m: r.all_errors() for m, r in result.continuous.items()},
          'MCL reinit': {m: r.all_errors() for m, r in result.reinit.items()}},
-        {m: _label(m) for m in result.methods}, cfg.eval.recall_radii_m)
+        {m: _label(m) for m in [*result.methods, *result.continuous]}, cfg.eval.recall_radii_m)
     names.append('recall_curves.png')
     return names

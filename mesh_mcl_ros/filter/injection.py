@@ -9,6 +9,12 @@ component's yaw, keeping its own roll and pitch, so injection places full poses.
 particles are drawn; when the
 MoG has fewer than K components its means are used in turn (chosen particle j gets mean
 j mod K'); with more, the first K (the filter passes them by decreasing weight).
+
+``sigma_xy_m`` / ``sigma_yaw_rad`` > 0 (map mode: ``filter.map_inject_sigma_*``; beyond the
+paper) scatter the injected poses around the means, so that with many injected particles
+some land close to the truth when a mean is a metre or two off -- useful with the map
+likelihood, which then tells the close ones from the rest (a mixture proposal, as in
+Mixture-MCL).
 """
 
 from __future__ import annotations
@@ -18,7 +24,8 @@ from scipy.spatial.transform import Rotation
 
 
 def inject_means(particles: np.ndarray, means: np.ndarray, k: int,
-                 rng: np.random.Generator, yaws: np.ndarray | None = None) -> np.ndarray:
+                 rng: np.random.Generator, yaws: np.ndarray | None = None,
+                 sigma_xy_m: float = 0.0, sigma_yaw_rad: float = 0.0) -> np.ndarray:
     """Overwrite, in place, the positions of ``k`` random distinct particles of ``particles``
     ``(N, 7)`` with ``means`` ``(K', 3)`` (metres, map frame) -- and their yaws with ``yaws``
     ``(K',)`` radians when given. Returns the chosen indices ``(min(k, N),)``."""
@@ -30,8 +37,12 @@ def inject_means(particles: np.ndarray, means: np.ndarray, k: int,
     chosen = rng.choice(n, size=k, replace=False)
     pick = np.arange(k) % len(means)
     particles[chosen, :3] = means[pick]
+    if sigma_xy_m > 0:
+        particles[chosen, :2] += rng.normal(0.0, sigma_xy_m, (k, 2))
     if yaws is not None:
         eul = Rotation.from_quat(particles[chosen, 3:]).as_euler('ZYX')
         eul[:, 0] = np.asarray(yaws, float).reshape(-1)[pick]
+        if sigma_yaw_rad > 0:
+            eul[:, 0] += rng.normal(0.0, sigma_yaw_rad, k)
         particles[chosen, 3:] = Rotation.from_euler('ZYX', eul).as_quat()
     return chosen

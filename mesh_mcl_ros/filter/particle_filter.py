@@ -3,12 +3,15 @@
 One :meth:`ParticleFilter.step` per scan reads like the algorithm::
 
     predict(delta, dt)   # motion model: odometry delta + Gaussian noise
-    update(mog)          # weigh: w(r) = (1 - kappa)/N + kappa p_mog(r)
+    update(mog, points)  # weigh: w(r) = (1 - kappa)/N + kappa p_mog(r)
+                         #   [x beam likelihood of the scan in the mesh, filter.map_likelihood]
     resample()           # systematic resampling
     inject(mog)          # K particle positions <- MoG means
     estimate()           # DBSCAN: centroid of the largest cluster
 
-With no observation (``mog=None``) only the motion model runs.
+With no observation (``mog=None``) only the motion model runs. With a ``map_model``
+(:class:`~mesh_mcl_ros.filter.map_likelihood.BeamLikelihood`) and the scan's points, the
+weights are also multiplied by the scan's likelihood in the mesh at every particle.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ class ParticleFilter:
     """
 
     def __init__(self, cfg: FilterConfig, motion: MotionConfig, init_sampler: InitSampler,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, map_model=None) -> None:
         if cfg.num_particles < 1:
             raise ConfigError(f'filter.num_particles must be >= 1, got {cfg.num_particles}')
         if not 0.0 <= cfg.kappa_s2r <= 1.0:
@@ -53,6 +56,10 @@ class ParticleFilter:
         self.motion = motion
         self.init_sampler = init_sampler
         self.rng = rng
+        #: ``log_likelihood(particles, points) -> (N,)`` or None (the paper's MoG weights).
+        self.map_model = map_model
+        #: whether the last update used the map likelihood (``filter.map_min_inliers``)
+        self.map_used = False
         self.initialize()
 
     @property
@@ -104,12 +111,14 @@ class ParticleFilter:
         self.n_eff = float(len(poses))
 
     # ------------------------------------------------------------------ the MCL step
-    def step(self, delta: np.ndarray, dt_s: float, mog: MoG | None) -> Estimate:
+    def step(self, delta: np.ndarray, dt_s: float, mog: MoG | None,
+             points: np.ndarray | None = None) -> Estimate:
         """One filter step for odometry ``delta`` ``(7,)`` (body-frame relative pose since the
-        last step) over ``dt_s`` seconds and the observation ``mog`` (None: motion only)."""
+        last step) over ``dt_s`` seconds and the observation ``mog`` (None: motion only);
+        ``points`` ``(P, 3)`` the scan (sensor frame), used by the map likelihood."""
         self.predict(delta, dt_s)
         if mog is not None:
-            self.update(mog)
+            self.update(mog, points)
             self.resample()
             self.inject(mog)
         return self.estimate()
@@ -118,8 +127,10 @@ class ParticleFilter:
         """Motion model (``filter.motion``)."""
         self.particles = apply_motion(self.particles, delta, dt_s, self.motion, self.rng)
 
-    def update(self, mog: MoG) -> None:
-        """Multiply the weights by ``w(r)`` (paper Eq. 4) and normalise, in log space."""
+    def update(self, mog: MoG, points: np.ndarray | None = None) -> None:
+        """Multiply the weights by ``w(r)`` (paper Eq. 4) -- and by the scan's map likelihood
+        when the filter has a ``map_model`` and ``points`` are given -- and normalise, in log
+        space."""
         n = len(self.particles)
         if len(self.weights) != n:      # particles replaced from outside without weights
             self.weights = np.full(n, 1.0 / n)
@@ -127,10 +138,17 @@ class ParticleFilter:
             else None
         log_p = mog.log_likelihood(self.particles[:, :3], yaws) if yaws is not None \
             else mog.log_likelihood(self.particles[:, :3])
-        kappa = kappa_for(mog, self.cfg)
+        kappa = kappa_for(mog, self.cfg, self.map_model is not None)
         with np.errstate(divide='ignore'):
             log_prior = np.log(self.weights)
         log_w = log_prior + log_observation_weights(log_p, kappa, n)
+        self.map_used = False
+        if self.map_model is not None and points is not None:
+            log_map = self.map_model.log_likelihood(self.particles, points)
+            inliers = getattr(self.map_model, 'last_inliers', None)
+            if inliers is None or float(np.max(inliers)) >= self.cfg.map_min_inliers:
+                log_w = log_w + log_map
+                self.map_used = True
         self.weights = normalize_log_weights(log_w)
         self.n_eff = effective_sample_size(self.weights)
 
@@ -143,13 +161,19 @@ class ParticleFilter:
     def inject(self, mog: MoG) -> np.ndarray:
         """Replace the positions of ``filter.inject_k`` random particles by the MoG means
         (highest weight first) -- and their yaws by the components' headings when the MoG
-        has them and ``filter.inject_heading`` is on; returns their indices."""
+        has them and ``filter.inject_heading`` is on; returns their indices. In map mode,
+        ``filter.map_inject_k`` poses scattered around the means (``map_inject_sigma_*``)."""
         order = np.argsort(-np.asarray(mog.weights, float), kind='stable')
         yaws = getattr(mog, 'yaws', None)
         yaws = np.asarray(yaws)[order] if yaws is not None and self.cfg.inject_heading \
             else None
-        return inject_means(self.particles, np.asarray(mog.means)[order], self.cfg.inject_k,
-                            self.rng, yaws)
+        c = self.cfg
+        if self.map_model is None:
+            return inject_means(self.particles, np.asarray(mog.means)[order], c.inject_k,
+                                self.rng, yaws)
+        k = c.map_inject_k if c.inject_k > 0 else 0   # inject_k = 0 switches injection off
+        return inject_means(self.particles, np.asarray(mog.means)[order], k, self.rng, yaws,
+                            c.map_inject_sigma_xy_m, np.deg2rad(c.map_inject_sigma_yaw_deg))
 
     def estimate(self) -> Estimate:
         """DBSCAN estimate of the current particle set (``filter.estimate``)."""

@@ -26,10 +26,12 @@ if TYPE_CHECKING:
     from mesh_mcl_ros.model.mog import MoG
 
 
-def kappa_for(mog: MoG, cfg: FilterConfig) -> float:
-    """``kappa_s2r * beta`` when ``cfg.use_confidence``, else ``kappa_s2r`` (in [0, 1])."""
+def kappa_for(mog: MoG, cfg: FilterConfig, map_mode: bool = False) -> float:
+    """``kappa_s2r * beta`` when ``cfg.use_confidence``, else ``kappa_s2r`` (in [0, 1]);
+    ``map_kappa_s2r`` instead of ``kappa_s2r`` in map mode (``filter.map_likelihood``)."""
     beta = float(getattr(mog, 'beta', 1.0)) if cfg.use_confidence else 1.0
-    return float(np.clip(cfg.kappa_s2r * beta, 0.0, 1.0))
+    base = cfg.map_kappa_s2r if map_mode else cfg.kappa_s2r
+    return float(np.clip(base * beta, 0.0, 1.0))
 
 
 def log_observation_weights(log_p_mog: np.ndarray, kappa: float, n: int) -> np.ndarray:
