@@ -351,10 +351,11 @@ class FilterConfig:
     #: wherever the filter has the map mesh (node, localize-bag, demo, the evaluation's
     #: ``+map`` rows) the weights are also multiplied by a tempered beam model of the scan in
     #: the mesh (``filter.map_likelihood`` module), and the MoG becomes mainly the proposal:
-    #: kappa ``map_kappa_s2r`` instead of ``kappa_s2r``, ``map_inject_k`` injected poses
-    #: scattered around the MoG means by ``map_inject_sigma_*``. Without a mesh (and with
-    #: ``false``) the filter is the paper's. Chosen on evaluation seed 2 (apartment, light
-    #: as-built; issue 9 note), reported on seed 1.
+    #: kappa ``map_kappa_s2r`` instead of ``kappa_s2r`` (for MoGs with headings: without
+    #: them injection cannot place full poses, and kappa_s2r stays), ``map_inject_k`` poses
+    #: injected, scattered around the MoG means by ``map_inject_sigma_*``. Without a
+    #: mesh (and with ``false``) the filter is the paper's. Chosen on evaluation seed 2
+    #: (apartment, light as-built; issue 9 note), reported on seed 1.
     map_likelihood: bool = True
     map_kappa_s2r: float = 0.0
     map_inject_k: int = 100
@@ -374,6 +375,46 @@ class FilterConfig:
     #: by the hit term (the scan fits nowhere: an as-built change in front of the sensor;
     #: weighing by it then only scatters the particles). 0: never left out.
     map_min_inliers: float = 0.7
+
+
+@dataclass
+class RefineConfig:
+    """Scan-to-mesh registration behind the filter (issue 11; beyond the paper): point-to-plane
+    ICP of the scan against the mesh from the filter's estimate (``refine.registration``)."""
+
+    #: Register every estimate of a converged filter (node, localize-bag, demo).
+    enabled: bool = True
+    #: Scan points used (a random subset; all when fewer).
+    num_points: int = 1024
+    #: Gauss-Newton iterations at most; stop when a step moves less than these.
+    max_iterations: int = 12
+    converged_m: float = 1e-3
+    converged_deg: float = 0.05
+    #: Correspondences farther than the threshold from the mesh are dropped. The threshold
+    #: starts at ``max_correspondence_m`` and adapts every iteration to
+    #: ``adaptive_factor`` x the robust spread (1.4826 MAD) of the point-to-plane residuals,
+    #: never below ``min_correspondence_m``.
+    max_correspondence_m: float = 0.5
+    min_correspondence_m: float = 0.05
+    adaptive_factor: float = 3.0
+    #: Geman-McClure kernel scale as a fraction of the threshold (KISS-ICP: 1/3).
+    kernel_fraction: float = 0.33
+    #: Directions of the (rotation-scaled) normal matrix with an eigenvalue below
+    #: ``degenerate_ratio`` x the largest are not updated and get ``unconstrained_sigma_m`` /
+    #: ``unconstrained_sigma_deg`` in the covariance (a corridor along its axis). Rotations
+    #: are scaled by ``rotation_scale_m`` (metres per radian) for that test.
+    degenerate_ratio: float = 1e-3
+    rotation_scale_m: float = 5.0
+    unconstrained_sigma_m: float = 10.0
+    unconstrained_sigma_deg: float = 90.0
+    #: Acceptance: at least ``min_inlier_fraction`` of the points within ``inlier_m`` of the
+    #: mesh after registration, their RMS distance at most ``max_rmse_m``, the pose moved at
+    #: most ``max_step_m`` / ``max_step_deg`` from the filter's estimate, converged.
+    inlier_m: float = 0.1
+    min_inlier_fraction: float = 0.5
+    max_rmse_m: float = 0.06
+    max_step_m: float = 1.0
+    max_step_deg: float = 10.0
 
 
 @dataclass
@@ -496,6 +537,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     node: NodeConfig = field(default_factory=NodeConfig)
 

@@ -68,6 +68,8 @@ ODOM_RATE_HZ = 50.0
 #: summary's second recall.
 FIX_RADIUS_M = 1.0
 TIGHT_RADIUS_M = 0.5
+#: Recall radii of the registration's scale, after the first fix (issue 11).
+REFINE_RADII_M = (0.25, 0.1)
 #: Output names inside ``--out``.
 BAG_NAME = 'walk_bag'
 #: Animation frames at most (updates are subsampled evenly): full demo and ``--quick``.
@@ -473,7 +475,16 @@ def summarize(records: list[UpdateRecord], fix_radius_m: float = FIX_RADIUS_M,
         key = recall_key(r)
         out[f'{key}_after_fix'] = after[key] if after else None
     out['mean_error_after_fix_m'] = after['mean_error_m'] if after else None
+    out['median_error_after_fix_m'] = (float(np.median(errors[first:]))
+                                       if first is not None else None)
+    for r in REFINE_RADII_M:   # the registration's scale (issue 11)
+        out[f'{recall_key(r)}_after_fix'] = (float(np.mean(errors[first:] <= r))
+                                             if first is not None else None)
     heading = np.array([r.heading_error_deg for r in records])
+    out['median_yaw_error_after_fix_deg'] = (
+        float(np.nanmedian(heading[first:])) if first is not None else None)
+    out['p90_yaw_error_after_fix_deg'] = (
+        float(np.nanpercentile(heading[first:], 90)) if first is not None else None)
     out['median_heading_error_after_fix_deg'] = (
         float(np.nanmedian(heading[first:])) if first is not None else None)
     out['heading_within_10deg_after_fix'] = (
@@ -519,6 +530,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         f'overall {pct(s["recall@0.5_overall"])}',
         f'  mean error {m(s["mean_error_m"], " m")} (after first fix '
         f'{m(s["mean_error_after_fix_m"], " m")}), final error {m(s["final_error_m"], " m")}',
+        f'  Recall@0.25 m / 0.1 m after first fix {pct(s.get("recall@0.25_after_fix"))} / '
+        f'{pct(s.get("recall@0.1_after_fix"))}, median error '
+        f'{m(s.get("median_error_after_fix_m"), " m")}',
         f'  heading error after first fix: median '
         f'{m(s.get("median_heading_error_after_fix_deg"), " deg")}, within 10 deg '
         f'{pct(s.get("heading_within_10deg_after_fix"))}',

@@ -60,6 +60,8 @@ class Counters:
     dropped_invalid: int = 0    #: nothing usable left after preprocessing
     odom_out_of_order: int = 0  #: odometry samples not newer than the newest one (ignored)
     resets: int = 0             #: time jumps backwards -> global re-initialisation
+    refined: int = 0            #: updates whose pose the registration refined
+    refine_rejected: int = 0    #: registrations rejected by the acceptance checks
 
     @property
     def dropped(self) -> int:
@@ -83,6 +85,9 @@ class Update:
         model_latency_ms: wall time of the observation source call.
         process_latency_ms: wall time of the whole update.
         counters: a snapshot of :class:`Counters` after this update.
+        refined: ``pose`` / ``covariance`` come from the scan-to-mesh registration
+            (``refine``); refine_reason: why not ("" when refined; "off", "not converged
+            filter", or the rejected check); refine_ms: its wall time (0 when not run).
     """
 
     stamp: float
@@ -97,6 +102,9 @@ class Update:
     model_latency_ms: float
     process_latency_ms: float
     counters: Counters
+    refined: bool = False
+    refine_reason: str = 'off'
+    refine_ms: float = 0.0
 
 
 class OdometryBuffer:
@@ -241,6 +249,8 @@ class Localizer:
         self.extrinsic = np.asarray(config.node.lidar_extrinsic, dtype=np.float64)
         self.extrinsic[3:] /= np.linalg.norm(self.extrinsic[3:])
         self._identity_extrinsic = bool(np.allclose(self.extrinsic, geometry.IDENTITY))
+        #: the map mesh (``mesh.MeshMap``) for the map likelihood and the registration
+        self.mesh_map = mesh_map
         map_model = None
         if mesh_map is not None and config.filter.map_likelihood:
             from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
@@ -316,15 +326,39 @@ class Localizer:
         self._last_stamp, self._last_odom, self._force_update = stamp, odom, False
         self.counters.updates += 1
         sensor_pose = geometry.make_pose(estimate.position, estimate.quat)
+        covariance = estimate.covariance
+        refined, reason, refine_ms = self._refine(points, sensor_pose, estimate)
+        if refined is not None:
+            sensor_pose, covariance = refined.pose, refined.covariance
         return Update(
             stamp=stamp, estimate=estimate,
             pose=geometry.compose(sensor_pose, geometry.inverse(self.extrinsic)),
-            covariance=shift_covariance(sensor_pose, estimate.covariance,
+            covariance=shift_covariance(sensor_pose, covariance,
                                         geometry.inverse(self.extrinsic)[:3]),
             mog=mog, beta=float(mog.beta), n_clusters=int(estimate.n_clusters),
             converged=bool(estimate.converged), n_eff=n_eff, model_latency_ms=model_ms,
             process_latency_ms=(time.perf_counter() - t_start) * 1e3,
-            counters=dataclasses.replace(self.counters))
+            counters=dataclasses.replace(self.counters), refined=refined is not None,
+            refine_reason=reason, refine_ms=refine_ms)
+
+    def _refine(self, points: np.ndarray, sensor_pose: np.ndarray, estimate: Estimate):
+        """Scan-to-mesh registration of a converged estimate (``refine``): (the accepted
+        :class:`~mesh_mcl_ros.refine.Registration` or None, the reason when None, ms)."""
+        rc = self.config.refine
+        if not rc.enabled or self.mesh_map is None:
+            return None, 'off', 0.0
+        if not estimate.converged:
+            return None, 'not converged filter', 0.0
+        from mesh_mcl_ros.refine import register
+
+        t0 = time.perf_counter()
+        reg = register(points, sensor_pose, self.mesh_map, rc)
+        ms = (time.perf_counter() - t0) * 1e3
+        if not reg.accepted:
+            self.counters.refine_rejected += 1
+            return None, reg.reason, ms
+        self.counters.refined += 1
+        return reg, '', ms
 
     # ------------------------------------------------------------------ requests
     def reinitialize(self) -> None:
@@ -457,8 +491,8 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
             (log or logging.getLogger(__name__)).info(
                 f'using the preprocessing of {config.node.model_file}: {trained.preprocess}')
             config.preprocess = dataclasses.replace(trained.preprocess)
-    mesh_map = building.mesh_map if building is not None and config.filter.map_likelihood \
-        else None
+    mesh_map = building.mesh_map if building is not None \
+        and (config.filter.map_likelihood or config.refine.enabled) else None
     return Localizer(config, source, init_sampler, rng, log=log, mesh_map=mesh_map)
 
 

@@ -138,7 +138,9 @@ def test_demo_runs_a_model_file_through_the_node(tmp_path):
     # the model's preprocessing reached the node; its 3 hypotheses per kept heading candidate
     # (4 for the Manhattan apartment) came through the topics
     assert yaml.safe_load((out / 'config.yaml').read_text())['preprocess']['num_points'] == 256
-    assert all(r.means is not None and len(r.means) in (3, 6, 9, 12) for r in result.records)
+    # (24: a scan with too few wall normals falls back to 8 uniform headings)
+    assert all(r.means is not None and len(r.means) in (3, 6, 9, 12, 24)
+               for r in result.records)
     assert any(len(r.means) > 3 for r in result.records)
     assert all(0.0 < r.beta < 1.0 for r in result.records)
     _check_pictures(out)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from meshes import l_room, scan_at
 import numpy as np
 import pytest
 import trimesh
@@ -15,29 +16,8 @@ from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.filter import ParticleFilter
 from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.geometry import quat_from_yaw
-from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 from mesh_mcl_ros.mesh.scene import MeshMap
 from mesh_mcl_ros.model.mog import MoG
-
-
-def l_room() -> trimesh.Trimesh:
-    """An L-shaped floor plan (10 x 6 m with a 4 x 3 m notch) 3 m high, plus a pillar: no
-    symmetry, so one pose fits the scan."""
-    big = trimesh.creation.box(extents=(10.0, 6.0, 3.0))
-    big.apply_translation((0, 0, 1.5))
-    notch = trimesh.creation.box(extents=(4.0, 3.0, 3.0))
-    notch.apply_translation((3.0, 1.5, 1.5))
-    pillar = trimesh.creation.box(extents=(0.6, 0.6, 3.0))
-    pillar.apply_translation((-2.0, -1.0, 1.5))
-    return trimesh.util.concatenate([big, notch, pillar])
-
-
-def scan_at(mesh_map: MeshMap, position, yaw: float, rng) -> np.ndarray:
-    cfg = Config()
-    sim = LidarSimulator(mesh_map, get_pattern(cfg.sensor), cfg.noise)
-    pose = np.concatenate([np.asarray(position, float)[None], quat_from_yaw(np.array([yaw]))],
-                          axis=1)
-    return sim.scan_batch(pose, rng, cfg.preprocess)[0]
 
 
 def poses(xyz, yaws) -> np.ndarray:
@@ -109,10 +89,12 @@ def test_a_scan_that_fits_nowhere_leaves_the_map_term_out(room, rng):
     pf = ParticleFilter(cfg, Config().motion, uniform_sampler, rng,
                         map_model=BeamLikelihood(room, cfg, rng))
     before = pf.particles.copy()
-    mog = MoG(np.array([[0.0, 0.0, 0.7]]), np.array([[0.5, 0.5]]), np.array([1.0]), 0.5)
+    mog = MoG(np.array([[0.0, 0.0, 0.7]]), np.array([[0.5, 0.5]]), np.array([1.0]), 0.5,
+              yaws=np.zeros(1), yaw_sigma=0.2, groups=np.zeros(1, int))
     pf.update(mog, scan)
     assert not pf.map_used
-    np.testing.assert_allclose(pf.weights, 1.0 / 200)   # map kappa 0: nothing but the prior
+    # map kappa 0 (a MoG with headings): nothing but the prior
+    np.testing.assert_allclose(pf.weights, 1.0 / 200)
     np.testing.assert_array_equal(pf.particles, before)
     fit = scan_at(room, [-3.0, 1.0, 0.7], 0.0, rng)
     pf.update(mog, fit)

@@ -138,7 +138,8 @@ class ParticleFilter:
             else None
         log_p = mog.log_likelihood(self.particles[:, :3], yaws) if yaws is not None \
             else mog.log_likelihood(self.particles[:, :3])
-        kappa = kappa_for(mog, self.cfg, self.map_model is not None)
+        # map mode's kappa only where injection can place full poses (MoGs with headings)
+        kappa = kappa_for(mog, self.cfg, self.map_model is not None and yaws is not None)
         with np.errstate(divide='ignore'):
             log_prior = np.log(self.weights)
         log_w = log_prior + log_observation_weights(log_p, kappa, n)
