@@ -387,16 +387,15 @@ class RefineConfig:
     #: Scan points used (a random subset; all when fewer).
     num_points: int = 1024
     #: Gauss-Newton iterations at most; stop when a step moves less than these.
-    max_iterations: int = 12
+    max_iterations: int = 20
     converged_m: float = 1e-3
     converged_deg: float = 0.05
     #: Correspondences farther than the threshold from the mesh are dropped. The threshold
-    #: starts at ``max_correspondence_m`` and adapts every iteration to
-    #: ``adaptive_factor`` x the robust spread (1.4826 MAD) of the point-to-plane residuals,
-    #: never below ``min_correspondence_m``.
+    #: starts at ``max_correspondence_m`` and shrinks by ``threshold_decay`` per iteration,
+    #: never below ``min_correspondence_m`` (convergence is tested there).
     max_correspondence_m: float = 0.5
     min_correspondence_m: float = 0.05
-    adaptive_factor: float = 3.0
+    threshold_decay: float = 0.6
     #: Geman-McClure kernel scale as a fraction of the threshold (KISS-ICP: 1/3).
     kernel_fraction: float = 0.33
     #: Directions of the (rotation-scaled) normal matrix with an eigenvalue below

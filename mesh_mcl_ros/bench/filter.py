@@ -18,6 +18,9 @@
   ``filter.map_beams`` beams of a simulated scan cast from N = 1000 particles, one Open3D call);
   ``filter_step_map_ms_p50``: a whole map-mode step (``map_inject_k`` scattered injection) on
   the same particles, next to ``filter_part_weigh_resample_inject_ms_p50`` of the paper's.
+* ``refine_ms_p50``: one scan-to-mesh registration (``refine``: ``refine.num_points`` of a
+  4096-point scan, from 0.2 m / 2 deg off) in the apartment; ``refine_error_m`` its median
+  position error after registration.
 * ``scancontext_query_ms_p50``: one query (descriptor of a 4096-point scan, ring-key KD-tree,
   10 candidates x 60 shifts) against a database of ``eval.scancontext_db_size`` scans simulated
   in the same world (``--quick``: 200 scans).
@@ -31,6 +34,7 @@ import statistics
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mesh_mcl_ros import geometry
 from mesh_mcl_ros.bench.timing import median_ms
@@ -187,6 +191,35 @@ def _map_mode(cfg: Config, building, pf, mog, repeats: int) -> dict[str, float]:
             'filter_step_map_ms_p50': median_ms(step, repeats)}
 
 
+def _refine(cfg: Config, repeats: int) -> dict[str, float]:
+    """Median ms and position error of :func:`mesh_mcl_ros.refine.register` on apartment
+    scans of 4096 points from a pose 0.2 m / 2 deg off."""
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+    from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.refine import register
+    from mesh_mcl_ros.worlds import build_world
+
+    building = Building.from_mesh(build_world('apartment'), cfg)
+    rng = np.random.default_rng(11)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    pre = dataclasses.replace(cfg.preprocess, num_points=4096)
+    truth = building.sampler.sample(repeats, rng)
+    scans = sim.scan_batch(truth, rng, pre)
+    times, errors = [], []
+    for pose, scan in zip(truth, scans):
+        yaw = geometry.yaw_of(pose[3:]) + np.radians(2.0)
+        start = geometry.make_pose(pose[:3] + [0.2 * np.cos(yaw), 0.2 * np.sin(yaw), 0.0],
+                                   (geometry.rotation(pose)
+                                    * Rotation.from_euler('z', 2.0, degrees=True)
+                                    ).as_quat())
+        t0 = time.perf_counter()
+        reg = register(scan, start, building.mesh_map, cfg.refine)
+        times.append((time.perf_counter() - t0) * 1e3)
+        errors.append(float(np.linalg.norm(reg.pose[:3] - pose[:3])))
+    return {'refine_ms_p50': float(statistics.median(times)),
+            'refine_error_m': float(statistics.median(errors))}
+
+
 def _scancontext_query(cfg: Config, building, quick: bool) -> dict[str, float]:
     from mesh_mcl_ros.baselines import ScanContextBaseline
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
@@ -233,5 +266,6 @@ def run(quick: bool) -> dict:
     t_big, c_big, _, _ = _run_filter(big, building, 4 if quick else 12, 0)
     out['filter_step_ms_p50_n100k'] = _median(t_big)
     out['filter_step_cpu_ms_p50_n100k'] = _median(c_big)
+    out.update(_refine(cfg, 10 if quick else 30))
     out.update(_scancontext_query(cfg, building, quick))
     return out

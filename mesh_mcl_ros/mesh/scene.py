@@ -136,16 +136,6 @@ class MeshMap:
         out = self._scene.compute_closest_points(q)['points'].numpy()
         return out.astype(np.float64) + self.offset
 
-    def closest_points_normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The closest surface point ``(N, 3)`` float64 (map frame) of each of ``(N, 3)``
-        map-frame points and the unit normal ``(N, 3)`` of its triangle (Open3D
-        ``compute_closest_points``: ``points``, ``primitive_normals``)."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        q = o3d.core.Tensor((pts - self.offset).astype(np.float32))
-        out = self._scene.compute_closest_points(q)
-        return (out['points'].numpy().astype(np.float64) + self.offset,
-                out['primitive_normals'].numpy().astype(np.float64))
-
     def cast_with_normals(self, origins: np.ndarray,
                           directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`cast`, also returning the ``(N, 3)`` float32 normal of the hit face

@@ -5,15 +5,24 @@ is an exact mesh, so the scan can be registered against the mesh itself, as mesh
 localizers do (rmcl's MICP-L). :func:`register` runs point-to-plane ICP from the filter's
 estimate:
 
-* correspondences: the closest mesh point and its triangle normal of every scan point (Open3D
-  ``RaycastingScene.compute_closest_points``: exact, no sampled model cloud);
-* residual ``r_i = n_i . (R p_i + t - c_i)``; left-perturbation ``T <- Exp(d) T`` with
-  ``d = (v, w)`` in the map frame, Jacobian ``[n_i, q_i x n_i]``;
-* an adaptive threshold: pairs farther than ``tau`` are dropped, ``tau`` starts at
-  ``refine.max_correspondence_m`` and follows ``refine.adaptive_factor`` x the robust spread of
-  the residuals, so clutter and changed walls of the as-built building stop counting as soon
-  as the bulk fits; a Geman-McClure kernel of scale ``refine.kernel_fraction * tau`` (KISS-ICP's
-  choice) weighs what is left;
+* correspondences by ray casting (projective, as rmcl's MICP-L): every scan point is paired
+  with the first mesh hit along its own beam from the current pose and that triangle's
+  normal (Open3D ``RaycastingScene.cast_rays``: exact, no sampled model cloud). Closest points
+  (``compute_closest_points``), tried first, pair a point shifted into a 0.1-0.2 m wall with
+  the wall's *back* face: in the apartment a 0.15 m offset then cost 2 cm of residual and
+  ICP stopped 15 cm off; the beam's first hit is always the face the sensor sees;
+* residual ``r_i = n_i . (R p_i + t - c_i)``; a perturbation ``d = (v, w)`` in the map frame
+  rotating about the sensor position, ``q_i <- t + v + Exp(w) (q_i - t)``, Jacobian
+  ``[n_i, (q_i - t) x n_i]`` (lever arms are the ranges, so the problem stays well
+  conditioned far from the map origin);
+* a shrinking threshold: pairs farther than ``tau`` from the mesh are dropped, ``tau`` starts
+  at ``refine.max_correspondence_m`` (the filter's error scale) and shrinks by
+  ``refine.threshold_decay`` per iteration down to ``refine.min_correspondence_m``, so clutter
+  and changed walls of the as-built building stop counting once the walls fit; a
+  Geman-McClure kernel of scale ``refine.kernel_fraction * tau`` (KISS-ICP's choice) weighs
+  what is left. (A threshold from the spread of the residuals, tried first, fails in
+  buildings: floor and ceiling points, residual ~0 under a horizontal offset, are most of a
+  scan, so the spread collapses and drops the very wall points that carry the offset.);
 * degeneracy: eigen-directions of the normal matrix (rotations scaled by
   ``refine.rotation_scale_m``) weaker than ``refine.degenerate_ratio`` of the strongest are
   not updated (solution remapping, Zhang et al., ICRA 2016) and get
@@ -40,8 +49,6 @@ from mesh_mcl_ros.errors import InputError
 
 #: Seed of the point subset (the same scan gives the same result).
 SUBSET_SEED = 0
-#: 1.4826 x median absolute deviation = the standard deviation of a Gaussian.
-MAD_TO_SIGMA = 1.4826
 
 
 @dataclass
@@ -76,6 +83,20 @@ def _subset(points: np.ndarray, n: int) -> np.ndarray:
     return pts
 
 
+def _correspondences(pts: np.ndarray, ranges: np.ndarray, rot: np.ndarray, trans: np.ndarray,
+                     mesh_map) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Scan points in the map frame ``(P, 3)`` and, along each point's own beam from the
+    sensor, the first mesh hit ``(P, 3)`` and its unit normal ``(P, 3)`` (a miss: the hit is
+    put at infinity, so the pair is dropped)."""
+    world = pts @ rot.T + trans
+    dirs = (pts / np.maximum(ranges, 1e-9)[:, None]) @ rot.T
+    t_hit, normals = mesh_map.cast_with_normals(np.broadcast_to(trans, dirs.shape), dirs)
+    t_hit = np.where(np.isfinite(t_hit), t_hit, 1e9).astype(np.float64)
+    hits = trans + dirs * t_hit[:, None]
+    normals = np.asarray(normals, dtype=np.float64)
+    return world, hits, normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-9)[:, None]
+
+
 def _exp(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrix and translation of the small motion ``delta = (v, w)``."""
     return Rotation.from_rotvec(delta[3:]).as_matrix(), delta[:3]
@@ -99,25 +120,22 @@ def register(points: np.ndarray, initial_pose: np.ndarray, mesh_map,
     degenerate = np.empty((0, 6))
     h = np.zeros((6, 6))
     sigma2 = 0.0
+    ranges = np.linalg.norm(pts, axis=1)
     for iterations in range(1, cfg.max_iterations + 1):
-        world = pts @ rot.T + trans
-        closest, normals = mesh_map.closest_points_normals(world)
+        world, closest, normals = _correspondences(pts, ranges, rot, trans, mesh_map)
         diff = world - closest
         dist = np.linalg.norm(diff, axis=1)
         r = np.einsum('ij,ij->i', diff, normals)
-        use = dist < tau
-        if use.sum() < 6:
-            break
-        spread = MAD_TO_SIGMA * np.median(np.abs(r[use] - np.median(r[use])))
-        tau = float(np.clip(cfg.adaptive_factor * max(spread, 1e-4),
-                            cfg.min_correspondence_m, cfg.max_correspondence_m))
+        tau = max(cfg.min_correspondence_m,
+                  cfg.max_correspondence_m * cfg.threshold_decay ** (iterations - 1))
         use = dist < tau
         if use.sum() < 6:
             break
         k = cfg.kernel_fraction * tau
         ru = r[use]
         w = (k * k / (k * k + ru * ru)) ** 2                      # Geman-McClure
-        jac = np.hstack([normals[use], np.cross(world[use], normals[use])])
+        # rotations about the sensor position (well conditioned: lever arms = ranges)
+        jac = np.hstack([normals[use], np.cross(world[use] - trans, normals[use])])
         h = (jac * w[:, None]).T @ jac
         g = (jac * w[:, None]).T @ ru
         sigma2 = float(np.sum(w * ru * ru) / max(np.sum(w), 1e-9))
@@ -130,15 +148,15 @@ def register(points: np.ndarray, initial_pose: np.ndarray, mesh_map,
         delta = step_s / scale
         d_rot, d_trans = _exp(delta)
         rot = d_rot @ rot
-        trans = d_rot @ trans + d_trans
-        if np.linalg.norm(delta[:3]) < cfg.converged_m \
+        trans = trans + d_trans
+        if tau <= cfg.min_correspondence_m and np.linalg.norm(delta[:3]) < cfg.converged_m \
                 and np.degrees(np.linalg.norm(delta[3:])) < cfg.converged_deg:
             converged = True
             break
 
     pose = geometry.make_pose(trans, Rotation.from_matrix(rot).as_quat())
-    world = pts @ rot.T + trans
-    dist = mesh_map.distance(world).astype(np.float64)
+    world, closest, _ = _correspondences(pts, ranges, rot, trans, mesh_map)
+    dist = np.linalg.norm(world - closest, axis=1)
     inl = dist < cfg.inlier_m
     inlier_fraction = float(inl.mean())
     rmse = float(np.sqrt(np.mean(dist[inl] ** 2))) if inl.any() else float('inf')
