@@ -370,10 +370,11 @@ class FilterConfig:
     map_sigma_per_m: float = 0.05
     map_hit_weight: float = 0.7
     map_max_range_m: float = 20.0
-    map_weight: float = 0.2
-    #: The map term is left out of a step when no particle explains this share of the beams
-    #: by the hit term (the scan fits nowhere: an as-built change in front of the sensor;
-    #: weighing by it then only scatters the particles). 0: never left out.
+    map_weight: float = 0.1
+    #: While tracking (the last estimate converged), the map term is left out of a step when
+    #: no particle explains this share of the beams by the hit term (the scan fits nowhere:
+    #: an as-built change in front of the sensor; weighing by it then only scatters the
+    #: particles). While searching it is always used. 0: never left out.
     map_min_inliers: float = 0.7
 
 

@@ -60,6 +60,8 @@ class ParticleFilter:
         self.map_model = map_model
         #: whether the last update used the map likelihood (``filter.map_min_inliers``)
         self.map_used = False
+        #: whether the last estimate had converged (``Estimate.converged``)
+        self.tracking = False
         self.initialize()
 
     @property
@@ -106,6 +108,7 @@ class ParticleFilter:
         self._reset(geometry.make_pose(pose[:3] + draws[:, :3], rot.as_quat()))
 
     def _reset(self, poses: np.ndarray) -> None:
+        self.tracking = False
         self.particles = poses
         self.weights = np.full(len(poses), 1.0 / len(poses))
         self.n_eff = float(len(poses))
@@ -147,7 +150,10 @@ class ParticleFilter:
         if self.map_model is not None and points is not None:
             log_map = self.map_model.log_likelihood(self.particles, points)
             inliers = getattr(self.map_model, 'last_inliers', None)
-            if inliers is None or float(np.max(inliers)) >= self.cfg.map_min_inliers:
+            # tracking (the last estimate converged) through a scan that fits nowhere: leave
+            # the map term out rather than scatter the cloud; searching: always use it
+            if inliers is None or not self.tracking \
+                    or float(np.max(inliers)) >= self.cfg.map_min_inliers:
                 log_w = log_w + log_map
                 self.map_used = True
         self.weights = normalize_log_weights(log_w)
@@ -178,4 +184,6 @@ class ParticleFilter:
 
     def estimate(self) -> Estimate:
         """DBSCAN estimate of the current particle set (``filter.estimate``)."""
-        return estimate_pose(self.particles, self.cfg, self.n_eff)
+        est = estimate_pose(self.particles, self.cfg, self.n_eff)
+        self.tracking = bool(est.converged)
+        return est
