@@ -421,7 +421,9 @@ class RefineConfig:
 class EvalConfig:
     """Evaluation harness (paper Sec. IV)."""
 
-    recall_radii_m: list[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])
+    #: Recall radii: the paper's four, then the registration's scale (issue 11).
+    recall_radii_m: list[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5, 0.25,
+                                                                 0.1])
     reinit_every: int = 10
     #: ScanContext++ database size (paper: 1000 simulated scans).
     scancontext_db_size: int = 1000

@@ -79,12 +79,19 @@ class EvaluationResult:
         def table(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
             return {m: summarize_errors(e, self.radii_m) for m, e in errors.items()}
 
+        def mcl(runs: dict[str, ModeRun]) -> dict[str, dict[str, float]]:
+            out = {}
+            for m, r in runs.items():
+                row = summarize_errors(r.all_errors(), self.radii_m)
+                yaw = r.all_yaw_errors()
+                row['median_yaw_error_deg'] = float(np.median(yaw)) if len(yaw) else None
+                row['p90_yaw_error_deg'] = float(np.percentile(yaw, 90)) if len(yaw) else None
+                out[m] = row
+            return out
+
         return {
             'place_recognition': table({m: self.place_errors[m] for m in self.methods}),
-            'mcl': {
-                'continuous': table({m: r.all_errors() for m, r in self.continuous.items()}),
-                'reinit': table({m: r.all_errors() for m, r in self.reinit.items()}),
-            },
+            'mcl': {'continuous': mcl(self.continuous), 'reinit': mcl(self.reinit)},
             'recovery': {m: {k: run.summary() for k, run in runs.items()}
                          for m, runs in self.recovery.items()},
             'meta': self.meta,

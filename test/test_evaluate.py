@@ -25,7 +25,9 @@ from mesh_mcl_ros.evaluation.sequences import storey_of
 from mesh_mcl_ros.mesh import Building
 from mesh_mcl_ros.model import MoG
 
-METRIC_KEYS = ['recall@4', 'recall@2', 'recall@1', 'recall@0.5', 'mean_error_m']
+METRIC_KEYS = ['recall@4', 'recall@2', 'recall@1', 'recall@0.5', 'recall@0.25', 'recall@0.1',
+               'mean_error_m']
+YAW_KEYS = ['median_yaw_error_deg', 'p90_yaw_error_deg']
 LENGTH, WIDTH, STOREY = 10.0, 6.0, 3.2
 STEPS = 25
 
@@ -173,7 +175,8 @@ def test_json_has_exactly_the_design_keys(setup):
         # MCL: the paper's filter and the map-mode rows (filter.map_likelihood, on by default)
         assert set(table) <= {'decoder_conf', 'random', 'decoder_conf+map', 'random+map'}
         for row in table.values():
-            assert list(row) == METRIC_KEYS
+            assert list(row) == METRIC_KEYS + (YAW_KEYS if table is not out['place_recognition']
+                                               else [])
     assert set(out['mcl']['continuous']) == {'decoder_conf', 'random', 'decoder_conf+map',
                                              'random+map'}
     assert set(out['recovery']) == set(out['mcl']['continuous'])
@@ -268,3 +271,16 @@ def test_odometry_modes_track_the_truth(setup, mode):
     travelled = np.linalg.norm(np.diff(seq.truth[:, :3], axis=0), axis=1).sum()
     drift = np.linalg.norm(pose[:3] - seq.truth[-1, :3])
     assert 0.0 < drift < 0.5 * max(travelled, 1.0)
+
+
+def test_map_rows_are_registered_and_report_heading(setup):
+    """The +map rows score converged estimates after scan-to-mesh registration: with the
+    oracle MoG (0.3 m sigma) they reach Recall@0.1 m that the paper's filter cannot."""
+    _, _, _, result = setup
+    out = result.to_json()['mcl']['continuous']
+    assert result.continuous['decoder_conf+map'].refined > 0
+    assert result.continuous['decoder_conf'].refined == 0
+    assert out['decoder_conf+map']['recall@0.1'] > out['decoder_conf']['recall@0.1'] + 0.2
+    assert out['decoder_conf+map']['median_yaw_error_deg'] < 1.0
+    for row in out.values():
+        assert 0.0 <= row['median_yaw_error_deg'] <= row['p90_yaw_error_deg'] <= 180.0

@@ -1,6 +1,8 @@
 """MCL evaluation runs (paper Table II): *Continuous* and *Reinit*.
 
 *Continuous*: the filter is initialised once per sequence and scored at every step.
+In map mode (the ``+map`` rows) a converged estimate is scored after scan-to-mesh
+registration (``refine``) when that is on; every scored step also records the heading error.
 *Reinit*: it is re-initialised every ``eval.reinit_every`` steps and scored at the last step of
 each segment, i.e. at steps R, 2R, ... (1-based; R = 10 in the paper: "reinitialized every 10
 steps and metrics are reported at step 10"). A trailing segment shorter than R is not scored.
@@ -50,10 +52,18 @@ class ModeRun:
     steps: list[np.ndarray]
     errors: list[np.ndarray]
     snapshots: dict[int, list[Snapshot]] = field(default_factory=dict)
+    #: per sequence, the heading error (degrees) of every scored step
+    yaw_errors: list[np.ndarray] = field(default_factory=list)
+    #: scored steps whose estimate the registration refined (map mode with ``refine``)
+    refined: int = 0
 
     def all_errors(self) -> np.ndarray:
         """(sum S,) every scored error, sequences concatenated."""
         return np.concatenate(self.errors) if self.errors else np.empty(0)
+
+    def all_yaw_errors(self) -> np.ndarray:
+        """(sum S,) every scored heading error in degrees, sequences concatenated."""
+        return np.concatenate(self.yaw_errors) if self.yaw_errors else np.empty(0)
 
 
 def filter_config(method: Method, cfg: FilterConfig, **changes) -> FilterConfig:
@@ -73,6 +83,24 @@ def make_filter(method: Method, cfg: Config, init_sampler: InitSampler,
     map_model = BeamLikelihood(mesh_map, fc, rng) \
         if fc.map_likelihood and mesh_map is not None else None
     return ParticleFilter(fc, cfg.motion, init_sampler, rng, map_model=map_model)
+
+
+def yaw_error_deg(pose: np.ndarray, truth: np.ndarray) -> float:
+    """|yaw(pose) - yaw(truth)| in degrees, wrapped to [0, 180]."""
+    d = geometry.yaw_of(np.asarray(pose)[None, 3:])[0] - geometry.yaw_of(truth[None, 3:])[0]
+    return float(np.degrees(abs(np.angle(np.exp(1j * d)))))
+
+
+def refined_pose(est, points: np.ndarray, cfg: Config, mesh_map) -> tuple[np.ndarray, bool]:
+    """The scored pose of a step: in map mode (``mesh_map`` given) with ``refine.enabled``, a
+    converged estimate registered against the mesh (kept when the registration is
+    rejected); else the filter's estimate. Returns (pose (7,), whether it was refined)."""
+    if mesh_map is None or not cfg.refine.enabled or not est.converged:
+        return est.pose, False
+    from mesh_mcl_ros.refine import register
+
+    reg = register(points, est.pose, mesh_map, cfg.refine)
+    return reg.pose, bool(reg.accepted)
 
 
 def step_inputs(seq: QuerySequence, t: int, fresh: bool) -> tuple[np.ndarray, float]:
@@ -104,7 +132,7 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
         for s, seq in enumerate(sequences):
             pf = make_filter(method, cfg, init_sampler, np.random.default_rng([seed, stream, s]),
                              mesh_map)
-            steps, errors, snaps = [], [], []
+            steps, errors, yaw_errors, snaps = [], [], [], []
             wanted = set(snapshot_sequences.get(s, ()))
             for t in range(len(seq)):
                 fresh = t == 0 or (reinit_every is not None and t % reinit_every == 0)
@@ -113,16 +141,21 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
                 delta, dt = step_inputs(seq, t, fresh)
                 est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])
                 step = t + 1
-                position = np.asarray(est.position, float)
+                pose = est.pose
                 if reinit_every is None or step % reinit_every == 0:
+                    pose, refined = refined_pose(est, seq.scans[t], cfg, mesh_map)
+                    run.refined += refined
                     steps.append(step)
-                    errors.append(float(np.linalg.norm(position - seq.truth[t, :3])))
+                    errors.append(float(np.linalg.norm(pose[:3] - seq.truth[t, :3])))
+                    yaw_errors.append(yaw_error_deg(pose, seq.truth[t]))
+                position = np.asarray(pose[:3], float)
                 if step in wanted:
                     snaps.append(Snapshot(step, np.array(pf.particles[:, :3], float),
                                           position, seq.truth[t, :3].copy()))
                 bar.update()
             run.steps.append(np.array(steps, int))
             run.errors.append(np.array(errors, float))
+            run.yaw_errors.append(np.array(yaw_errors, float))
             if snaps:
                 run.snapshots[s] = snaps
     return run

@@ -22,9 +22,13 @@ ERROR_KEY = 'mean_error_m'
 FIG5_PREFERENCE = ('decoder_conf', 'decoder', 'diffusion', 'scancontext', 'random')
 
 
+#: MCL rows also carry the heading error (issue 11): key -> column header.
+YAW_KEYS = {'median_yaw_error_deg': 'Yaw median [deg] ↓', 'p90_yaw_error_deg': 'Yaw p90 [deg] ↓'}
+
+
 def _label(method: str) -> str:
     if method.endswith('+map'):    # evaluate.MAP_SUFFIX: the map-mode filter's rows
-        return f'{METHOD_LABELS.get(method[:-4], method[:-4])} + map likelihood'
+        return f'{METHOD_LABELS.get(method[:-4], method[:-4])} + map likelihood + registration'
     return METHOD_LABELS.get(method, method)
 
 
@@ -46,7 +50,7 @@ def _best(values: list[Any], key: str) -> Any:
     vals = [round(v, TABLE_DECIMALS) for v in values if v is not None]
     if len(set(vals)) < 2:
         return None
-    return min(vals) if key == ERROR_KEY else max(vals)
+    return min(vals) if key == ERROR_KEY or key in YAW_KEYS else max(vals)
 
 
 def _cell(value: Any, best: Any) -> str:
@@ -58,6 +62,8 @@ def _cell(value: Any, best: Any) -> str:
 
 
 def _header_name(key: str) -> str:
+    if key in YAW_KEYS:
+        return YAW_KEYS[key]
     if key == ERROR_KEY:
         return 'Error [m] ↓'
     return key.replace('recall@', 'Recall@') + ' m ↑'
