@@ -509,6 +509,12 @@ class NodeConfig:
     odom_tolerance_s: float = 0.2
     #: Odometry history kept for interpolation at cloud stamps, seconds.
     odom_buffer_s: float = 10.0
+    #: De-skew: clouds with per-point times (PandarXT ``timestamp``, Velodyne ``time``,
+    #: Ouster ``t``) are moved into the sensor frame at the header stamp with the buffered
+    #: odometry before the model and the registration (a 1 m/s robot smears a 10 Hz sweep by
+    #: 10 cm); the sweep is cut into ``deskew_bins`` time bins, one odometry pose each.
+    deskew: bool = True
+    deskew_bins: int = 64
     #: The elapsed time given to the motion model is capped at this, seconds: after a long
     #: stand-still (nomotion_update_rate_hz = 0) or a jump forward in time the time-driven
     #: noise would scatter the particles far outside the building; odometry still carries

@@ -61,6 +61,8 @@ class Counters:
     odom_out_of_order: int = 0  #: odometry samples not newer than the newest one (ignored)
     resets: int = 0             #: time jumps backwards -> global re-initialisation
     refined: int = 0            #: updates whose pose the registration refined
+    deskewed: int = 0           #: clouds de-skewed with the odometry (node.deskew)
+    deskew_skipped: int = 0     #: clouds with point times the odometry did not cover
     refine_rejected: int = 0    #: registrations rejected by the acceptance checks
 
     @property
@@ -284,8 +286,10 @@ class Localizer:
         if not self.odometry.add(stamp, pose_odom_base):
             self.counters.odom_out_of_order += 1
 
-    def process(self, stamp: float, points_sensor: np.ndarray) -> Optional[Update]:
-        """Offer one cloud ``(N, 3)`` float32 (LiDAR frame) taken at ``stamp`` seconds.
+    def process(self, stamp: float, points_sensor: np.ndarray,
+                times: Optional[np.ndarray] = None) -> Optional[Update]:
+        """Offer one cloud ``(N, 3)`` float32 (LiDAR frame) taken at ``stamp`` seconds;
+        ``times`` ``(N,)`` absolute seconds of every point (de-skewed with ``node.deskew``).
 
         Returns:
             the :class:`Update` when the filter was updated, None when the cloud was gated
@@ -311,6 +315,8 @@ class Localizer:
         self._newest_cloud = stamp
         if not self._due(stamp, odom):
             return None
+        if times is not None and node.deskew:
+            points_sensor = self.deskew(stamp, np.asarray(points_sensor), times, odom)
         try:
             points = preprocess(np.asarray(points_sensor, dtype=np.float32),
                                 self.config.preprocess, self.rng)
@@ -359,6 +365,35 @@ class Localizer:
             return None, reg.reason, ms
         self.counters.refined += 1
         return reg, '', ms
+
+    def deskew(self, stamp: float, points: np.ndarray, times: np.ndarray,
+               odom_at_stamp: np.ndarray) -> np.ndarray:
+        """Points ``(N, 3)`` captured at ``times`` ``(N,)`` s, each in the LiDAR frame of its
+        own capture time, moved into the LiDAR frame at ``stamp``:
+        ``p' = S(stamp)^-1 S(t_i) p_i`` with ``S(t) = odom(t) * extrinsic`` from the buffered
+        odometry, one pose per ``node.deskew_bins`` time bin. Returns the points unchanged
+        (and counts ``deskew_skipped``) when the odometry does not cover the sweep."""
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        if len(times) != len(points):
+            raise InputError(f'{len(times)} point times for {len(points)} points')
+        lo, hi = float(times.min()), float(times.max())
+        if hi - lo < 1e-6 and abs(lo - stamp) < 1e-6:
+            return points
+        bins = max(1, int(self.config.node.deskew_bins))
+        edges = np.linspace(lo, hi, bins + 1)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        poses = [self.odometry.at(float(t), self.config.node.odom_tolerance_s) for t in centres]
+        if any(p is None for p in poses):
+            self.counters.deskew_skipped += 1
+            return points
+        ref = geometry.compose(odom_at_stamp, self.extrinsic)
+        rel = geometry.relative(ref, geometry.compose(np.array(poses), self.extrinsic))
+        idx = np.clip(np.searchsorted(edges, times, side='right') - 1, 0, bins - 1)
+        rot = geometry.rotation(rel).as_matrix()                        # (bins, 3, 3)
+        pts = np.asarray(points, dtype=np.float64)
+        out = np.einsum('nij,nj->ni', rot[idx], pts) + rel[idx, :3]
+        self.counters.deskewed += 1
+        return out.astype(np.float32)
 
     # ------------------------------------------------------------------ requests
     def reinitialize(self) -> None:

@@ -54,6 +54,7 @@ def test_localize_bag_tracks_the_ground_truth(fmt, tmp_path, rng):
     gt_t, gt_p = bag_io.read_poses(path, '/ground_truth')
     metrics = score(result, gt_t, gt_p, [4.0, 2.0, 1.0, 0.5])
     assert metrics['recall@1'] >= 0.7 and metrics['final_error_m'] < 0.5
+    assert 0.0 <= metrics['median_yaw_error_deg'] <= metrics['p90_yaw_error_deg'] <= 180.0
     assert metrics['scored'] == len(result.stamps) and result.converged[-1]
 
 

@@ -134,3 +134,26 @@ def test_reads_rosbags_style_objects():
         data = np.array([1, 2, 3, 4, 5, 6], '<f4').view(np.uint8)
 
     np.testing.assert_array_equal(pc2.read_xyz(M()), [[1, 2, 3], [4, 5, 6]])
+
+
+@pytest.mark.parametrize('field, dtype, scale, absolute', [
+    ('timestamp', '<f8', 1.0, True),      # PandarXT: absolute seconds
+    ('time', '<f4', 1.0, False),          # Velodyne: seconds after the header stamp
+    ('t', '<u4', 1e-9, False),            # Ouster: nanoseconds after the header stamp
+])
+def test_point_times_of_common_drivers(field, dtype, scale, absolute, rng):
+    n, stamp = 40, 1_700_000_000_500_000_000
+    rel = np.linspace(0.0, 0.099, n)
+    rec = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), (field, dtype)])
+    xyz = _points(rng, n)
+    xyz[5] = np.nan
+    for i, axis in enumerate('xyz'):
+        rec[axis] = xyz[:, i]
+    rec[field] = (stamp / 1e9 + rel) if absolute else rel / scale
+    msg = pc2.to_msg(pc2.pack_structured(rec), stamp, 'lidar')
+    pts, times = pc2.read_xyz_time(msg)
+    assert len(pts) == len(times) == n - 1
+    np.testing.assert_allclose(times - stamp / 1e9, np.delete(rel, 5), atol=2e-6)
+    # no time field: None
+    plain = pc2.to_msg(pc2.pack_structured(rec[['x', 'y', 'z']].copy()), stamp, 'lidar')
+    assert pc2.read_xyz_time(plain)[1] is None

@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 from tqdm import tqdm
 
+from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import BagError, InputError
 from mesh_mcl_ros.localizer import build_localizer, Counters, Localizer
@@ -71,7 +72,7 @@ def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/p
         BagError: the bag lacks the points or the odometry topic.
     """
     from mesh_mcl_ros.ros.bag_io import BagReader
-    from mesh_mcl_ros.ros.pointcloud2 import PointCloudError, read_xyz
+    from mesh_mcl_ros.ros.pointcloud2 import PointCloudError, read_xyz_time
     from mesh_mcl_ros.ros.readers import odometry_from_msg, stamp_s
 
     stamps, poses, converged, latency = [], [], [], []
@@ -94,13 +95,13 @@ def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/p
                 localizer.add_odometry(t, pose)
                 continue
             try:
-                points = read_xyz(msg)
+                points, times = read_xyz_time(msg)
             except PointCloudError as exc:
                 rejected += 1
                 log.warning('skipping a cloud at %.3f s: %s', m.log_time_ns / 1e9, exc)
                 continue
             frames['lidar'] = str(msg.header.frame_id)
-            update = localizer.process(stamp_s(msg.header.stamp), points)
+            update = localizer.process(stamp_s(msg.header.stamp), points, times)
             if update is not None:
                 stamps.append(update.stamp)
                 poses.append(update.pose)
@@ -126,6 +127,11 @@ def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
     truth = np.stack([np.interp(t, gt_stamps, gt_poses[:, i]) for i in range(3)], axis=1)
     errors = position_errors(result.poses[inside, :3], truth)
     out = summarize_errors(errors, radii_m)
+    true_yaw = np.interp(t, gt_stamps, np.unwrap(geometry.yaw_of(gt_poses[:, 3:])))
+    d = geometry.yaw_of(result.poses[inside, 3:]) - true_yaw
+    yaw = np.degrees(np.abs(np.angle(np.exp(1j * d))))
+    out['median_yaw_error_deg'] = float(np.median(yaw))
+    out['p90_yaw_error_deg'] = float(np.percentile(yaw, 90))
     out['scored'] = int(inside.sum())
     out['final_error_m'] = float(errors[-1])
     return out

@@ -15,8 +15,12 @@ world differ as on a real site. Topics (``bag_io.Topics``):
 * ``/ground_truth``: PoseStamped of ``base_link`` in ``map`` at the odometry rate;
 * ``/tf`` (``--tf``): ``odom -> base_link`` and ``base_link -> lidar`` at the odometry rate.
 
-Base and LiDAR are related by ``node.lidar_extrinsic`` (the walk is of LiDAR poses). A whole
-revolution is cast from the pose at its stamp (no motion distortion). Clouds
+Base and LiDAR are related by ``node.lidar_extrinsic`` (the walk is of LiDAR poses). The
+sensor moves during each revolution: the header stamp is the sweep's start, every azimuth
+column is cast from the walk's pose at its own ``timestamp`` and reported in that pose's frame
+(motion distortion, as the PandarXT driver reports it; the node de-skews with
+``node.deskew``); ``--no-motion-distortion`` casts the whole revolution from the stamp's pose.
+Clouds
 use integer multiples of the odometry period (``--odom-rate`` / ``--cloud-rate`` rounded).
 A 64k-point cloud is about 3 MB: 20 s at 10 Hz make a bag of roughly 0.5 GB.
 """
@@ -24,6 +28,7 @@ A 64k-point cloud is about 3 MB: 20 s at 10 Hz make a bag of roughly 0.5 GB.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 from pathlib import Path
 import sys
@@ -59,6 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--cloud-rate', type=float, default=10.0, help='PointCloud2 rate, Hz')
     p.add_argument('--odom-rate', type=float, default=50.0, help='odometry rate, Hz')
     p.add_argument('--tf', action='store_true', help='also write /tf')
+    p.add_argument('--no-motion-distortion', action='store_true',
+                   help='cast each cloud from one pose (default: the sensor moves during the '
+                        'sweep, every column from its own pose, as a real driver reports it)')
     p.add_argument('--config', help='YAML config file on top of the defaults')
     p.add_argument('--set', nargs='*', default=[], metavar='SECTION.KEY=VALUE')
     p.set_defaults(func=run)
@@ -78,13 +86,23 @@ def body_twist(stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return out
 
 
-def xt32_cloud(sim: object, pose: np.ndarray, stamp_s: float, rng: np.random.Generator):
-    """Ray-cast one revolution at LiDAR pose ``(7,)``: a packed XT32 PointCloud2 body with
-    per-point time (column / columns of one revolution after ``stamp_s``) and ring."""
+def xt32_cloud(sim: object, pose: np.ndarray, stamp_s: float, rng: np.random.Generator,
+               walk: object = None):
+    """Ray-cast one revolution starting at LiDAR pose ``(7,)``: a packed XT32 PointCloud2
+    body with per-point time (column / columns of one revolution after ``stamp_s``) and ring.
+
+    With ``walk`` (a ``trajectories.Trajectory`` of LiDAR poses whose clock is ``stamp_s``'s)
+    the sensor moves during the sweep: every column is cast from the walk's pose at its own
+    time, and its points are in that pose's frame (motion distortion, as a real driver
+    reports it: at 1 m/s and 10 Hz the sweep smears by 10 cm)."""
     from mesh_mcl_ros.ros.pointcloud2 import pack_xt32
 
     pattern = sim.pattern
-    r = sim.ranges(np.asarray(pose, float).reshape(1, 7), rng)[0]
+    if walk is None:
+        r = sim.ranges(np.asarray(pose, float).reshape(1, 7), rng)[0]
+    else:
+        col_t = stamp_s + np.arange(pattern.columns) / (pattern.columns * pattern.rate_hz)
+        r = sim.sweep_ranges(pose_at(walk, col_t), rng)
     hit = np.flatnonzero(np.isfinite(r))
     points = r[hit, None] * pattern.directions[hit]
     column = hit // pattern.channels
@@ -92,9 +110,20 @@ def xt32_cloud(sim: object, pose: np.ndarray, stamp_s: float, rng: np.random.Gen
     return pack_xt32(points, times, hit % pattern.channels)
 
 
+def pose_at(walk: object, stamps_s: np.ndarray) -> np.ndarray:
+    """Poses ``(N, 7)`` of a trajectory at ``stamps_s`` ``(N,)`` (linear positions, slerp;
+    clamped at the ends)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t = np.clip(np.asarray(stamps_s, float), walk.stamps[0], walk.stamps[-1])
+    pos = np.stack([np.interp(t, walk.stamps, walk.poses[:, i]) for i in range(3)], axis=1)
+    rot = Slerp(walk.stamps, Rotation.from_quat(walk.poses[:, 3:]))(t)
+    return geometry.make_pose(pos, rot.as_quat())
+
+
 def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsic: np.ndarray,
                cloud_every: int, rng: np.random.Generator, tf: bool = False,
-               desc: str = 'simulate-bag') -> tuple[int, int]:
+               desc: str = 'simulate-bag', motion: bool = True) -> tuple[int, int]:
     """Write one simulated walk into an open ``BagWriter``; shared by this command and the demo.
 
     Args:
@@ -106,6 +135,7 @@ def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsi
         cloud_every: one cloud every this many odometry stamps.
         rng: noise of the simulated scans.
         tf: also write ``/tf`` (odom -> base, base -> lidar).
+        motion: the sensor moves during each sweep (motion distortion, :func:`xt32_cloud`).
 
     Returns:
         ``(number of clouds, first stamp in ns)``. Odometry starts at the identity; stamps
@@ -120,7 +150,13 @@ def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsi
     twist = body_twist(drifted.stamps, odom_base)
     stamps_ns = SIM_START_NS + np.round((walk.stamps - walk.stamps[0]) * 1e9).astype(np.int64)
     topics = Topics()
+    # the walk on the bag's clock (seconds), for the poses during each sweep
+    clock = dataclasses.replace(walk, stamps=stamps_ns / 1e9) if motion else None
     n_clouds = 0
+    # a driver publishes a sweep when it is complete: header stamp = sweep start, log time =
+    # its end (so the odometry covering the sweep is in the bag before the cloud)
+    sweep_ns = int(round(1e9 / sim.pattern.rate_hz)) if motion else 0
+    pending: list[tuple[int, int, object]] = []
     for k in tqdm(range(len(stamps_ns)), desc=desc, unit='odom', file=sys.stderr):
         t = int(stamps_ns[k])
         bag.write_odometry(topics.odom, t, ODOM_FRAME, BASE_FRAME, odom_base[k], twist[k])
@@ -129,9 +165,13 @@ def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsi
             bag.write_tf(topics.tf, t, [(ODOM_FRAME, BASE_FRAME, odom_base[k]),
                                         (BASE_FRAME, LIDAR_FRAME, extrinsic)])
         if k % cloud_every == 0:
-            bag.write_cloud(topics.points, t, LIDAR_FRAME,
-                            xt32_cloud(sim, walk.poses[k], t / 1e9, rng))
+            pending.append((t + sweep_ns, t, xt32_cloud(sim, walk.poses[k], t / 1e9, rng, clock)))
             n_clouds += 1
+        while pending and pending[0][0] <= t:
+            due, stamp, cloud = pending.pop(0)
+            bag.write_cloud(topics.points, stamp, LIDAR_FRAME, cloud, log_time_ns=due)
+    for due, stamp, cloud in pending:    # sweeps still open at the end of the walk
+        bag.write_cloud(topics.points, stamp, LIDAR_FRAME, cloud, log_time_ns=max(due, t))
     return n_clouds, int(stamps_ns[0])
 
 
@@ -157,7 +197,8 @@ def run(args: argparse.Namespace) -> int:
     extrinsic = np.asarray(cfg.node.lidar_extrinsic, float)
     step = max(1, int(round(args.odom_rate / args.cloud_rate)))
     with BagWriter(args.out, args.format) as bag:
-        n_clouds, _ = write_walk(bag, sim, walk, drifted, extrinsic, step, rng, tf=args.tf)
+        n_clouds, _ = write_walk(bag, sim, walk, drifted, extrinsic, step, rng, tf=args.tf,
+                                 motion=not args.no_motion_distortion)
     log.info('wrote %s (%s): %d clouds, %d odometry and ground-truth messages, %.1f s',
              args.out, args.format, n_clouds, len(walk.stamps), walk.stamps[-1] - walk.stamps[0])
     return 0

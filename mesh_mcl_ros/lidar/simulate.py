@@ -81,6 +81,47 @@ class LidarSimulator:
         r[drop] = np.inf
         return r
 
+    def sweep_ranges(self, column_poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Noisy range of every ray of one revolution whose columns are captured from their
+        own poses (a moving sensor: motion distortion).
+
+        Args:
+            column_poses: ``(C, 7)`` sensor pose of each azimuth column (map frame), ``C =
+                pattern.columns``; each column's points are in its own pose's frame, as a
+                driver that does not compensate motion reports them.
+            rng: random generator.
+
+        Returns:
+            ``(R,)`` float32 metres along ``pattern.directions`` (``inf``: no return).
+        """
+        column_poses = np.asarray(column_poses, dtype=np.float64)
+        ch = self.pattern.channels
+        if column_poses.shape != (self.pattern.columns, 7):
+            raise InputError(f'sweep_ranges needs one pose per column '
+                             f'({self.pattern.columns}, 7); got {column_poses.shape}')
+        # every column is a "pose" of a batch of ``ch`` rays: cast the batch once
+        d = self.pattern.directions.reshape(self.pattern.columns, ch, 3)
+        sigma = np.float32(np.deg2rad(self.noise.direction_sigma_deg))
+        shape = d.shape[:2]
+        if sigma > 0:
+            e1, e2 = (t.reshape(d.shape) for t in self._tangents)
+            u1 = rng.standard_normal(shape, dtype=np.float32) * sigma
+            u2 = rng.standard_normal(shape, dtype=np.float32) * sigma
+            sensor = d + u1[..., None] * e1 + u2[..., None] * e2
+            length = np.sqrt(1.0 + u1 * u1 + u2 * u2)
+        else:
+            sensor, length = d, np.float32(1.0)
+        rot = rotation(column_poses).as_matrix().astype(np.float32)
+        world = np.matmul(sensor, rot.transpose(0, 2, 1))
+        r = self.mesh_map.cast_fans(column_poses[:, :3], world) * length
+        if self.noise.range_sigma_m > 0:
+            r += rng.normal(0.0, self.noise.range_sigma_m, size=shape).astype(np.float32)
+        drop = ~(r > 0)
+        if self.noise.dropout_prob > 0:
+            drop |= rng.random(shape, dtype=np.float32) < self.noise.dropout_prob
+        r[drop] = np.inf
+        return r.reshape(-1)
+
     def raw(self, pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """``(R', 3)`` float32 noisy hits of one pose ``(7,)``, sensor frame, no range cut."""
         r = self.ranges(np.asarray(pose, dtype=np.float64).reshape(1, 7), rng)[0]

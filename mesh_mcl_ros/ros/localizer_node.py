@@ -45,7 +45,7 @@ from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import MeshMclError
 from mesh_mcl_ros.ros import conversions, qos
 from mesh_mcl_ros.ros.parameters import declare_config
-from mesh_mcl_ros.ros.pointcloud2 import read_xyz
+from mesh_mcl_ros.ros.pointcloud2 import read_xyz_time
 
 if TYPE_CHECKING:  # imported in LocalizerNode.__init__ (see there)
     from mesh_mcl_ros.localizer import Localizer, Update
@@ -98,7 +98,8 @@ class LocalizerNode(Node):
         #: receive -> pose published of the last update, ms (the bench reads it).
         self.last_latency_ms = float('nan')
         self._cond = threading.Condition()
-        self._slot: Optional[tuple[int, np.ndarray, float]] = None
+        #: (stamp ns, points, receive time, per-point times s or None)
+        self._slot: Optional[tuple[int, np.ndarray, float, Optional[np.ndarray]]] = None
         self._requests: list[tuple[Any, ...]] = []
         self._stop = False
         self._last_stamp_ns = 0
@@ -128,7 +129,7 @@ class LocalizerNode(Node):
         t_received = time.perf_counter()
         self.counters.clouds_received += 1
         try:
-            points = read_xyz(msg)
+            points, times = read_xyz_time(msg)
             stamp = conversions.stamp_ns(msg.header.stamp)
         except MeshMclError as exc:
             self.counters.clouds_rejected += 1
@@ -146,7 +147,7 @@ class LocalizerNode(Node):
                     self.counters.superseded_gated += 1
                 else:
                     self.counters.dropped_queue += 1
-            self._slot = (stamp, points, t_received)
+            self._slot = (stamp, points, t_received, times)
             self._cond.notify()
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -224,10 +225,11 @@ class LocalizerNode(Node):
         elif req[0] == 'nomotion':
             self.localizer.request_nomotion_update()
 
-    def _process(self, stamp_ns: int, points: np.ndarray, t_received: float) -> None:
+    def _process(self, stamp_ns: int, points: np.ndarray, t_received: float,
+                 times: Optional[np.ndarray] = None) -> None:
         self._last_stamp_ns = stamp_ns
         try:
-            update = self.localizer.process(stamp_ns / conversions.NS_PER_S, points)
+            update = self.localizer.process(stamp_ns / conversions.NS_PER_S, points, times)
         except MeshMclError as exc:
             self.get_logger().warning(f'cloud skipped: {exc}',
                                       throttle_duration_sec=WARN_THROTTLE_S)

@@ -198,11 +198,12 @@ def read_points(msg: Any, fields: tuple[str, ...] | None = None) -> np.ndarray:
     return out
 
 
-def read_xyz(msg: Any) -> np.ndarray:
+def read_xyz(msg: Any, return_mask: bool = False) -> np.ndarray:
     """Finite x, y, z of a PointCloud2: ``(N, 3)`` float32, metres, in ``msg.header.frame_id``.
 
     Accepts float32 or float64 coordinates, any offsets / padding, organised clouds and either
-    byte order. NaN / Inf points (and float64 values beyond float32 range) are removed.
+    byte order. NaN / Inf points (and float64 values beyond float32 range) are removed;
+    ``return_mask``: also the ``(height * width,)`` bool mask of the points kept.
 
     Raises:
         PointCloudError: malformed message, no x/y/z, or no finite point left.
@@ -228,7 +229,42 @@ def read_xyz(msg: Any) -> np.ndarray:
         pts = pts[finite]
     if pts.shape[0] == 0:
         raise PointCloudError('PointCloud2 has no finite point (all NaN / Inf)')
+    if return_mask:
+        return pts, finite
     return pts
+
+
+#: Per-point time fields of common drivers: name -> (seconds per unit, absolute?). Hesai
+#: (PandarXT): ``timestamp`` float64 absolute seconds; Velodyne: ``time`` float32 seconds
+#: after the header stamp; Ouster: ``t`` uint32 nanoseconds after the header stamp. A
+#: ``timestamp`` nearer zero than the header stamp is read as an offset too.
+TIME_FIELDS = {'timestamp': (1.0, True), 'time': (1.0, False), 't': (1e-9, False)}
+
+
+def read_xyz_time(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`read_xyz` plus each kept point's capture time ``(N,)`` float64 absolute
+    seconds, from the first of :data:`TIME_FIELDS` the cloud has (None when it has none or
+    the field is not numeric)."""
+    pts, finite = read_xyz(msg, return_mask=True)
+    names = {s.name for s in _specs(msg)}
+    name = next((n for n in TIME_FIELDS if n in names), None)
+    if name is None:
+        return pts, None
+    raw = read_points(msg, (name,))[name]
+    if raw.dtype.kind not in 'fiu' or raw.ndim != 1:
+        return pts, None
+    scale, absolute = TIME_FIELDS[name]
+    times = raw.astype(np.float64)[finite] * scale
+    header = int(msg.header.stamp.sec) + int(msg.header.stamp.nanosec) * 1e-9
+    if absolute and len(times):
+        # a driver may still write offsets: take the reading that lands nearer the stamp
+        mid = float(np.nanmedian(times))
+        absolute = abs(mid - header) <= abs(mid)
+    if not absolute:
+        times = times + header
+    if not np.all(np.isfinite(times)):
+        return pts, None
+    return pts, times
 
 
 # ---------------------------------------------------------------------------------- writing
