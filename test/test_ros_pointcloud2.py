@@ -97,8 +97,12 @@ def _mutate(kind: str) -> PointCloud2:
         msg.width = 0
     elif kind == 'huge_dims':
         msg.width, msg.height = 2 ** 32 - 1, 2 ** 20
-    elif kind == 'row_step_small':
+    elif kind == 'row_step_small':       # an organised cloud: a real inconsistency
+        rec = np.zeros(10, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4')])
+        msg = pc2.to_msg(pc2.pack_structured(rec, height=2), 0, 'lidar')
         msg.row_step = 5
+    elif kind == 'duplicate_names':
+        msg.fields[1].name = 'x'
     elif kind == 'zero_step':
         msg.point_step = 0
     elif kind == 'field_outside_step':
@@ -116,7 +120,8 @@ def _mutate(kind: str) -> PointCloud2:
 
 @pytest.mark.parametrize('kind', ['short_data', 'missing_z', 'empty', 'huge_dims',
                                   'row_step_small', 'zero_step', 'field_outside_step',
-                                  'bad_datatype', 'int_xyz', 'all_nan', 'count_zero'])
+                                  'bad_datatype', 'int_xyz', 'all_nan', 'count_zero',
+                                  'duplicate_names'])
 def test_malformed_clouds_raise_pointcloud_error(kind):
     with pytest.raises(pc2.PointCloudError):
         pc2.read_xyz(_mutate(kind))
@@ -157,3 +162,25 @@ def test_point_times_of_common_drivers(field, dtype, scale, absolute, rng):
     # no time field: None
     plain = pc2.to_msg(pc2.pack_structured(rec[['x', 'y', 'z']].copy()), stamp, 'lidar')
     assert pc2.read_xyz_time(plain)[1] is None
+
+
+@pytest.mark.parametrize('row_step', [0, 12])
+def test_single_row_cloud_with_a_stale_row_step_is_read(row_step):
+    msg = _base_msg()                       # 10 points, point_step 12: row_step should be 120
+    msg.row_step = row_step
+    np.testing.assert_array_equal(pc2.read_xyz(msg)[:, 0], np.arange(10))
+
+
+def test_unnamed_field_is_a_pointcloud_error():
+    msg = _base_msg()
+    msg.fields.append(PointField(name='', offset=0, datatype=PointField.FLOAT32, count=1))
+    with pytest.raises(pc2.PointCloudError, match='without a name'):
+        pc2.read_points(msg)
+    assert len(pc2.read_xyz(msg)) == 10      # x, y, z are still readable
+
+
+def test_writer_is_dense_only_without_nan():
+    rec = np.zeros(4, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4')])
+    assert pc2.pack_structured(rec).is_dense
+    rec['y'][2] = np.nan
+    assert not pc2.pack_structured(rec).is_dense

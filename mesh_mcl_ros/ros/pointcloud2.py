@@ -14,6 +14,7 @@ format of the Hilti 2022 bags: ``x y z`` float32 at 0/4/8, ``intensity`` float32
 from __future__ import annotations
 
 from dataclasses import dataclass
+import logging
 from typing import Any
 
 import numpy as np
@@ -92,7 +93,18 @@ def _specs(msg: Any) -> list[FieldSpec]:
                  for f in msg.fields]
     except (AttributeError, TypeError, ValueError) as exc:
         raise PointCloudError(f'PointCloud2 fields are unreadable ({exc})') from None
+    names = [s.name for s in specs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise PointCloudError(f'PointCloud2 has duplicate field names {dup}; which one is meant '
+                              'is undefined (sensor_msgs_py would silently take the last)')
     return specs
+
+
+_log = logging.getLogger(__name__)
+#: A single-row cloud whose row_step is 0 or smaller than width x point_step (the Velodyne
+#: ROS 2 driver, ros-drivers/velodyne#279) is read as width x point_step; warned once.
+_warned_row_step = False
 
 
 def _geometry(msg: Any) -> tuple[int, int, int, int]:
@@ -109,6 +121,14 @@ def _geometry(msg: Any) -> tuple[int, int, int, int]:
     if not 0 < point_step <= MAX_POINT_STEP:
         raise PointCloudError(f'PointCloud2 point_step {point_step} is not in 1..'
                               f'{MAX_POINT_STEP}')
+    if height == 1 and row_step < width * point_step:
+        global _warned_row_step
+        if not _warned_row_step:
+            _warned_row_step = True
+            _log.warning('PointCloud2 row_step %d < width %d x point_step %d in a single-row '
+                         'cloud (a driver bug, e.g. ros-drivers/velodyne#279): reading it as '
+                         '%d; warned once', row_step, width, point_step, width * point_step)
+        row_step = width * point_step
     if row_step < width * point_step or (height > 1 and row_step > MAX_POINT_STEP * width):
         raise PointCloudError(
             f'PointCloud2 row_step {row_step} is inconsistent with width {width} x '
@@ -184,6 +204,9 @@ def read_points(msg: Any, fields: tuple[str, ...] | None = None) -> np.ndarray:
         concatenated (organised clouds are flattened row-major); no filtering.
     """
     height, width, point_step, row_step = _geometry(msg)
+    if fields is None and any(not s.name for s in _specs(msg)):
+        raise PointCloudError('PointCloud2 has a field without a name; name the fields to '
+                              'read with read_points(msg, fields=(...))')
     layout = _layout(msg, fields, point_step)
     raw = np.ascontiguousarray(_point_bytes(msg, height, width, point_step, row_step))
     n = height * width
@@ -312,8 +335,10 @@ def pack_structured(points: np.ndarray, fields: tuple[FieldSpec, ...] | None = N
     rows = body.view(np.uint8).reshape(height, width * step)
     if row_padding:
         rows = np.concatenate([rows, np.zeros((height, row_padding), np.uint8)], axis=1)
+    dense = all(np.all(np.isfinite(flat[f.name])) for f in fields
+                if flat.dtype[f.name].base.kind == 'f')
     return PackedCloud(tuple(fields), step, height, width, width * step + row_padding,
-                       np.ascontiguousarray(rows).reshape(-1), bigendian, True)
+                       np.ascontiguousarray(rows).reshape(-1), bigendian, bool(dense))
 
 
 def pack_xt32(points: np.ndarray, timestamps: np.ndarray, rings: np.ndarray,
