@@ -138,3 +138,33 @@ def test_localize_bag_cli_default_factory(tmp_path, capsys):
     err = main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
                 '--mesh', 'apartment', '--out', str(tmp_path / 'o')])
     assert err == 1 and 'trained for mesh' in capsys.readouterr().err
+
+
+def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
+    """Odometry on a simulated clock (100 s ...) never covers clouds stamped in 2020: no
+    update, so the command says why (counts and both time ranges) and exits non-zero."""
+    from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    cfg = _tiny_config()
+    building = _hall_building(cfg)
+    _tiny_model(tmp_path / 'tiny.pt', building, cfg)
+    rng = np.random.default_rng(0)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor, full=True), cfg.noise)
+    pose = building.sampler.sample(1, rng)[0]
+    with bag_io.BagWriter(tmp_path / 'bag', 'mcap') as bag:
+        for k in range(50):
+            t = 1_000_000_000 * 100 + k * 20_000_000
+            bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', geometry.IDENTITY)
+            if k % 10 == 0:
+                stamp = 1_600_000_000_000_000_000 + k * 20_000_000
+                bag.write_cloud(TOPICS.points, stamp, 'lidar',
+                                xt32_cloud(sim, pose, stamp / 1e9, rng), log_time_ns=t)
+    code = main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
+                 '--mesh', 'hall', '--json', '--out', str(tmp_path / 'out')])
+    assert code == 1
+    summary = json.loads(capsys.readouterr().out)
+    assert summary['updates'] == 0 and summary['counters']['dropped_no_odom'] == 5
+    why = summary['dropped']
+    assert '5 without odometry' in why and '1600000000.000' in why and '100.000' in why
+    assert 'no cloud updated the filter' in caplog.text

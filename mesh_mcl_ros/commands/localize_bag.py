@@ -43,6 +43,29 @@ class BagRun:
     counters: Counters
     clouds_rejected: int = 0
     frames: dict = field(default_factory=dict)
+    #: [first, last] header stamps (s) of the clouds and of the odometry read (None: none)
+    cloud_range: Optional[tuple[float, float]] = None
+    odom_range: Optional[tuple[float, float]] = None
+
+    def explain(self) -> str:
+        """Why clouds did not update the filter ('' when every cloud did or was gated)."""
+        c = self.counters
+        parts = []
+        if c.dropped_no_odom:
+            parts.append(f'{c.dropped_no_odom} without odometry at their stamp')
+        if self.clouds_rejected:
+            parts.append(f'{self.clouds_rejected} with a rejected PointCloud2 layout')
+        if c.dropped_stale:
+            parts.append(f'{c.dropped_stale} not newer than the previous cloud')
+        if c.dropped_invalid:
+            parts.append(f'{c.dropped_invalid} with no valid point after preprocessing')
+        if not parts:
+            return ''
+
+        def span(r):
+            return 'none' if r is None else f'{r[0]:.3f} .. {r[1]:.3f} s'
+        return (f'clouds dropped: {", ".join(parts)}; cloud stamps {span(self.cloud_range)}, '
+                f'odometry stamps {span(self.odom_range)}')
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -77,6 +100,8 @@ def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/p
 
     stamps, poses, converged, latency = [], [], [], []
     rejected = 0
+    cloud_t: list[float] = []
+    odom_t: list[float] = []
     frames: dict[str, str] = {}
     with BagReader(bag_path) as bag:
         for topic in (points_topic, odom_topic):
@@ -93,6 +118,7 @@ def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/p
                 except InputError:
                     continue
                 localizer.add_odometry(t, pose)
+                odom_t = [odom_t[0] if odom_t else t, t]
                 continue
             try:
                 points, times = read_xyz_time(msg)
@@ -101,7 +127,9 @@ def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/p
                 log.warning('skipping a cloud at %.3f s: %s', m.log_time_ns / 1e9, exc)
                 continue
             frames['lidar'] = str(msg.header.frame_id)
-            update = localizer.process(stamp_s(msg.header.stamp), points, times)
+            t_cloud = stamp_s(msg.header.stamp)
+            cloud_t = [cloud_t[0] if cloud_t else t_cloud, t_cloud]
+            update = localizer.process(t_cloud, points, times)
             if update is not None:
                 stamps.append(update.stamp)
                 poses.append(update.pose)
@@ -109,7 +137,9 @@ def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/p
                 latency.append(update.model_latency_ms)
     return BagRun(np.asarray(stamps, float), np.asarray(poses, float).reshape(-1, 7),
                   np.asarray(converged, bool), np.asarray(latency, float),
-                  localizer.counters, rejected, frames)
+                  localizer.counters, rejected, frames,
+                  (min(cloud_t), max(cloud_t)) if cloud_t else None,
+                  (min(odom_t), max(odom_t)) if odom_t else None)
 
 
 def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
@@ -161,12 +191,20 @@ def run(args: argparse.Namespace) -> int:
     gt = _ground_truth(args)
     if gt is not None and len(result.stamps):
         summary['metrics'] = score(result, gt[0], gt[1], cfg.eval.recall_radii_m)
+    why = result.explain()
+    summary['dropped'] = why
     cfg.dump(out / 'config.yaml')
     (out / 'metrics.json').write_text(json.dumps(summary, indent=2) + '\n')
-    log.info('localize-bag: %d updates, metrics %s', len(result.stamps), summary['metrics'])
+    if why:
+        log.warning('localize-bag: %s', why)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write('\n')
+    if not len(result.stamps):
+        log.error('localize-bag: no cloud updated the filter (%s)',
+                  why or 'every cloud was gated by the update rate / motion thresholds')
+        return 1
+    log.info('localize-bag: %d updates, metrics %s', len(result.stamps), summary['metrics'])
     return 0
 
 
