@@ -129,6 +129,11 @@ class OdometryBuffer:
         with self._lock:
             return self._stamps[-1] if self._stamps else None
 
+    def span(self) -> Optional[tuple[float, float]]:
+        """(oldest, newest) buffered stamp in seconds, None when empty."""
+        with self._lock:
+            return (self._stamps[0], self._stamps[-1]) if self._stamps else None
+
     def clear(self) -> None:
         with self._lock:
             self._stamps.clear()

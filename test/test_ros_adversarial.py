@@ -159,3 +159,25 @@ def test_node_survives_adversarial_input():
                 drv.diagnostics[-1]).get('clouds_rejected') == str(expected_rejected))
         finally:
             drv.close()
+
+
+def test_node_says_why_clouds_without_odometry_are_dropped(capfd):
+    rng = np.random.default_rng(5)
+    stamps, base = walk(4.0, still=True)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides())
+        drv = Driver(ctx, node)
+        try:
+            for k in range(3):
+                drv.odom_pub.publish(odom_msg(stamps[k], base[k]))
+            assert drv.spin_until(lambda: node.localizer.odometry.newest_stamp is not None
+                                  and node.localizer.odometry.newest_stamp >= stamps[2])
+            late = stamps[2] + 1000.0          # another clock: no odometry covers it
+            drv.points_pub.publish(cloud_msg(late, rng.uniform(-10, 10, (300, 3))
+                                             .astype(np.float32)))
+            assert drv.spin_until(lambda: node.localizer.counters.dropped_no_odom == 1)
+        finally:
+            drv.close()
+    err = capfd.readouterr().err
+    assert 'dropped for want of odometry' in err and f'{late:.3f}' in err
+    assert f'{stamps[0]:.3f} .. {stamps[2]:.3f}' in err

@@ -228,6 +228,7 @@ class LocalizerNode(Node):
     def _process(self, stamp_ns: int, points: np.ndarray, t_received: float,
                  times: Optional[np.ndarray] = None) -> None:
         self._last_stamp_ns = stamp_ns
+        no_odom = self.localizer.counters.dropped_no_odom
         try:
             update = self.localizer.process(stamp_ns / conversions.NS_PER_S, points, times)
         except MeshMclError as exc:
@@ -235,6 +236,16 @@ class LocalizerNode(Node):
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return
         if update is None:
+            if self.localizer.counters.dropped_no_odom > no_odom:
+                span = self.localizer.odometry.span()
+                have = 'no odometry received yet' if span is None else \
+                    f'odometry covers {span[0]:.3f} .. {span[1]:.3f} s'
+                self.get_logger().warning(
+                    f'{self.localizer.counters.dropped_no_odom} cloud(s) dropped for want of '
+                    f'odometry: this one is stamped {stamp_ns / conversions.NS_PER_S:.3f} s, '
+                    f'{have} (node.odom_tolerance_s {self.config.node.odom_tolerance_s}); '
+                    'do the clouds and the odometry share a clock (use_sim_time)?',
+                    throttle_duration_sec=WARN_THROTTLE_S)
             return
         frame = self.config.node.global_frame_id
         self.pose_pub.publish(conversions.estimate_to_msg(update.pose, update.covariance,
