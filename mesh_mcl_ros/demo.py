@@ -1,6 +1,7 @@
 """``mesh-mcl demo``: global localization of a simulated walk through the real ROS node.
 
-The ROS-free half of the demo (the node + replay half is :mod:`mesh_mcl_ros.ros.demo_run`).
+The ROS-free half of the demo (the node + replay half is :mod:`mesh_mcl_ros.ros.demo_run`,
+which imports nothing from here: this module calls it, never the other way).
 :func:`run_demo` runs the stages and prints the wall time of each to stderr:
 
 1. **world**: the map (a benchmark world, by default ``apartment`` built with
@@ -41,7 +42,7 @@ from pathlib import Path
 import shutil
 import sys
 import time
-from typing import Any, Callable, Iterator, Optional
+from typing import Any, Callable, Iterator, Optional, TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +50,10 @@ from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import InputError, ModelFileError
 from mesh_mcl_ros.model.mog import MoG
+
+
+if TYPE_CHECKING:   # the node half produces them; data flows demo -> ros.demo_run only
+    from mesh_mcl_ros.ros.demo_run import NodeUpdate
 
 log = logging.getLogger(__name__)
 
@@ -346,30 +351,6 @@ def truth_source(scene: DemoScene, bag: WalkBag, rng: np.random.Generator) -> Tr
 
 # ---------------------------------------------------------------------------------- records
 @dataclass
-class NodeUpdate:
-    """What the listener saw for one filter update of the node.
-
-    Attributes:
-        index: 1-based update number (the ``updates`` counter on ``/diagnostics``).
-        stamp_ns: the ``pose`` header stamp (= the cloud's stamp), ns.
-        pose: ``(7,)`` base pose in the map.
-        covariance: ``(6, 6)`` of ``pose``.
-        values: the ``/diagnostics`` key/values published with the update.
-        particles: ``(N, 3)`` particle positions of ``particle_cloud`` at this stamp (None
-            when that message was not received).
-        means: ``(K, 3)`` MoG means of ``hypotheses`` at this stamp (or None).
-    """
-
-    index: int
-    stamp_ns: int
-    pose: np.ndarray
-    covariance: np.ndarray
-    values: dict[str, str]
-    particles: Optional[np.ndarray] = None
-    means: Optional[np.ndarray] = None
-
-
-@dataclass
 class UpdateRecord:
     """One filter update scored against the ground truth (a row of ``updates.csv``).
 
@@ -412,7 +393,7 @@ def _value(values: dict[str, str], key: str, default: float = float('nan')) -> f
         return default
 
 
-def make_record(update: NodeUpdate, gt_stamps_s: np.ndarray, gt_poses: np.ndarray,
+def make_record(update: 'NodeUpdate', gt_stamps_s: np.ndarray, gt_poses: np.ndarray,
                 start_ns: int) -> UpdateRecord:
     """Score one :class:`NodeUpdate` (the ground truth is the bag's ``/ground_truth``)."""
     stamp_s = update.stamp_ns / 1e9
@@ -611,7 +592,7 @@ def run_demo(opts: DemoOptions, cfg: Optional[Config] = None,
     cfg.node.mesh_file = str(opts.mesh or opts.world or DEFAULT_WORLD)
     cfg.node.model_file = str(model_path or '')
 
-    def on_update(update: NodeUpdate) -> None:
+    def on_update(update: 'NodeUpdate') -> None:
         rec = make_record(update, gt_stamps, gt_poses, bag.start_ns)
         print(format_record(rec), file=stdout, flush=True)
 

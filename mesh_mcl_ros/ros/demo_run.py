@@ -44,7 +44,6 @@ from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
 from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.demo import NodeUpdate
 from mesh_mcl_ros.localizer import CoreFactory
 from mesh_mcl_ros.ros import conversions, qos
 from mesh_mcl_ros.ros.bag_io import Topics
@@ -68,11 +67,35 @@ LISTENER_DEPTH = 50
 
 
 @dataclass
+class NodeUpdate:
+    """What the listener saw for one filter update of the node.
+
+    Attributes:
+        index: 1-based update number (the ``updates`` counter on ``/diagnostics``).
+        stamp_ns: the ``pose`` header stamp (= the cloud's stamp), ns.
+        pose: ``(7,)`` base pose in the map.
+        covariance: ``(6, 6)`` of ``pose``.
+        values: the ``/diagnostics`` key/values published with the update.
+        particles: ``(N, 3)`` particle positions of ``particle_cloud`` at this stamp (None
+            when that message was not received).
+        means: ``(K, 3)`` MoG means of ``hypotheses`` at this stamp (or None).
+    """
+
+    index: int
+    stamp_ns: int
+    pose: np.ndarray
+    covariance: np.ndarray
+    values: dict[str, str]
+    particles: Optional[np.ndarray] = None
+    means: Optional[np.ndarray] = None
+
+
+@dataclass
 class NodeRun:
     """What :func:`localize_through_node` collected.
 
     Attributes:
-        updates: one :class:`~mesh_mcl_ros.demo.NodeUpdate` per filter update, in order.
+        updates: one :class:`NodeUpdate` per filter update, in order.
         node_diagnostics: the node's final diagnostics figures (counters, latencies).
         published: messages published per bag topic.
         missed: updates the node made whose ``pose`` or ``/diagnostics`` the listener lacks.
