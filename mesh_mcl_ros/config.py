@@ -515,6 +515,9 @@ class NodeConfig:
     #: 10 cm); the sweep is cut into ``deskew_bins`` time bins, one odometry pose each.
     deskew: bool = True
     deskew_bins: int = 64
+    #: The map mesh on the latched ``map_mesh`` topic (visualization_msgs/Marker
+    #: TRIANGLE_LIST) for RViz, decimated to at most this many triangles (0: not published).
+    map_mesh_max_triangles: int = 100000
     #: The elapsed time given to the motion model is capped at this, seconds: after a long
     #: stand-still (nomotion_update_rate_hz = 0) or a jump forward in time the time-driven
     #: noise would scatter the particles far outside the building; odometry still carries

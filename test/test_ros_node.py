@@ -291,3 +291,57 @@ def test_parameter_file_sets_the_config(tmp_path):
             assert all(node.has_parameter(k) for k in Config().flat())
         finally:
             node.destroy_node()
+
+
+def test_map_mesh_is_latched_and_decimated_to_the_budget():
+    """The building's mesh goes out once on the latched map_mesh topic: a subscriber that
+    joins later still gets it, decimated to node.map_mesh_max_triangles."""
+    from meshes import l_room
+    from visualization_msgs.msg import Marker
+
+    from mesh_mcl_ros.mesh.scene import MeshMap
+
+    mesh = l_room().subdivide().subdivide()          # 36 * 16 = 576 triangles
+    mesh_map = MeshMap.from_trimesh(mesh)
+
+    class Building:
+        sampler = type('S', (), {'sample': staticmethod(uniform_sampler)})()
+
+    Building.mesh_map = mesh_map
+    stamps = np.arange(0.0, 2.0, 0.02)
+    with ros_context() as ctx:
+        src = OracleSource(stamps, np.zeros((len(stamps), 3)))
+        node = LocalizerNode(CoreFactory(source=src, building=Building(),
+                                         rng=np.random.default_rng(3)), context=ctx,
+                             parameter_overrides=small_overrides(
+                                 **{'node.map_mesh_max_triangles': 200}))
+        drv = Driver(ctx, node)
+        got: list[Marker] = []
+        drv.node.create_subscription(Marker, 'map_mesh', got.append, qos.map_mesh())
+        try:
+            assert drv.spin_until(lambda: len(got) == 1)
+        finally:
+            drv.close()
+    m = got[0]
+    assert m.type == Marker.TRIANGLE_LIST and m.header.frame_id == 'map'
+    tri = len(m.points) // 3
+    assert len(m.points) % 3 == 0 and 50 <= tri <= 200 < len(mesh.faces)
+    pts = np.array([[p.x, p.y, p.z] for p in m.points])
+    # decimation keeps the room: every corner on the original surface, the bounds unchanged
+    assert float(np.max(mesh_map.distance(pts))) < 0.05
+    np.testing.assert_allclose(pts.min(axis=0), mesh.bounds[0], atol=0.05)
+    np.testing.assert_allclose(pts.max(axis=0), mesh.bounds[1], atol=0.05)
+
+
+def test_rviz_config_shows_the_node_topics():
+    import pathlib
+
+    import yaml
+
+    cfg = yaml.safe_load((pathlib.Path(__file__).parents[1] / 'config' / 'mesh_mcl.rviz')
+                         .read_text())
+    manager = cfg['Visualization Manager']
+    topics = {d['Topic']['Value'] for d in manager['Displays'] if 'Topic' in d}
+    assert topics == {'map_mesh', 'particle_cloud', 'hypotheses', 'pose', 'points'}
+    assert manager['Global Options']['Fixed Frame'] == 'map'
+    assert any(d['Class'] == 'rviz_default_plugins/TF' for d in manager['Displays'])

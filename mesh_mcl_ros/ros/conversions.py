@@ -127,6 +127,47 @@ def mog_to_markers(mog: MoG, stamp: int, frame_id: str) -> MarkerArray:
     return out
 
 
+#: Marker namespace of the map mesh, and its colour (light grey, opaque).
+MARKER_NS_MAP = 'map_mesh'
+MAP_COLOR = (0.75, 0.75, 0.78, 1.0)
+
+
+def decimate_mesh(vertices: np.ndarray, faces: np.ndarray,
+                  max_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``max_triangles`` faces: Open3D quadric decimation when there are more (the
+    building keeps its walls and floors; a triangle budget keeps RViz responsive)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if max_triangles <= 0 or len(faces) <= max_triangles:
+        return np.asarray(vertices, dtype=np.float64), faces
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, float)),
+                                     o3d.utility.Vector3iVector(faces.astype(np.int32)))
+    small = mesh.simplify_quadric_decimation(int(max_triangles))
+    return np.asarray(small.vertices), np.asarray(small.triangles, dtype=np.int64)
+
+
+def mesh_to_marker(vertices: np.ndarray, faces: np.ndarray, stamp: int, frame_id: str,
+                   max_triangles: int) -> Marker:
+    """The map as one ``TRIANGLE_LIST`` marker (decimated to ``max_triangles``; 0: all)."""
+    from geometry_msgs.msg import Point
+
+    v, f = decimate_mesh(vertices, faces, max_triangles)
+    m = Marker()
+    m.header.stamp = stamp_msg(stamp)
+    m.header.frame_id = frame_id
+    m.ns = MARKER_NS_MAP
+    m.id = 0
+    m.type = Marker.TRIANGLE_LIST
+    m.action = Marker.ADD
+    m.pose.orientation.w = 1.0
+    m.scale.x = m.scale.y = m.scale.z = 1.0
+    m.color.r, m.color.g, m.color.b, m.color.a = MAP_COLOR
+    corners = v[f.reshape(-1)]
+    m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in corners]
+    return m
+
+
 def diagnostics_to_msg(name: str, hardware_id: str, level_ok: bool, message: str,
                        values: dict[str, Any], stamp: int) -> DiagnosticArray:
     """One ``DiagnosticStatus`` (OK or WARN) with the given key/value pairs."""

@@ -10,6 +10,7 @@ Topics (names relative, remap as usual; nav2_amcl's equivalents in brackets):
 * publishes ``pose`` (PoseWithCovarianceStamped of the base in ``node.global_frame_id``,
   reliable + transient local, depth 1) [amcl_pose: remap ``pose:=amcl_pose`` for nav2 tools],
   ``particle_cloud`` (PoseArray) [particle_cloud], ``hypotheses`` (MarkerArray of the MoG),
+  ``map_mesh`` (Marker TRIANGLE_LIST of the map, latched; ``node.map_mesh_max_triangles``),
   ``/diagnostics`` (DiagnosticArray);
 * services ``reinitialize_global_localization`` and ``request_nomotion_update``
   (std_srvs/Empty) [same names].
@@ -39,7 +40,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Empty
-from visualization_msgs.msg import MarkerArray
+from visualization_msgs.msg import Marker, MarkerArray
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import MeshMclError
@@ -110,6 +111,8 @@ class LocalizerNode(Node):
         self.hypotheses_pub = self.create_publisher(MarkerArray, 'hypotheses', qos.hypotheses())
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                      qos.diagnostics())
+        self.map_mesh_pub = self.create_publisher(Marker, 'map_mesh', qos.map_mesh())
+        self.publish_map_mesh()
         self.create_subscription(PointCloud2, 'points', self._on_points,
                                  qos.points(node.points_qos_depth, node.points_qos_reliable))
         self.create_subscription(Odometry, 'odom', self._on_odom, qos.odom(node.odom_qos_depth))
@@ -257,6 +260,22 @@ class LocalizerNode(Node):
         self.publish_diagnostics()
 
     # ------------------------------------------------------------------ outputs
+    def publish_map_mesh(self) -> bool:
+        """The map on the latched ``map_mesh`` topic (once; False when there is no mesh or
+        ``node.map_mesh_max_triangles`` is 0)."""
+        mesh_map = getattr(self.localizer, 'mesh_map', None)
+        budget = self.config.node.map_mesh_max_triangles
+        if mesh_map is None or budget <= 0:
+            return False
+        t0 = time.perf_counter()
+        marker = conversions.mesh_to_marker(mesh_map.vertices, mesh_map.faces,
+                                            self.get_clock().now().nanoseconds,
+                                            self.config.node.global_frame_id, budget)
+        self.map_mesh_pub.publish(marker)
+        self.get_logger().info(f'map mesh published on map_mesh: {len(marker.points) // 3} '
+                               f'triangles ({(time.perf_counter() - t0) * 1e3:.0f} ms)')
+        return True
+
     def publish_particles(self, stamp_ns: int) -> None:
         self.particles_pub.publish(conversions.particles_to_cdr(
             self.localizer.particle_poses(), stamp_ns, self.config.node.global_frame_id))

@@ -64,6 +64,11 @@ def hypotheses() -> QoSProfile:
     return _profile(1, reliable=True)
 
 
+def map_mesh() -> QoSProfile:
+    """``map_mesh``: latched, so RViz started later still gets the map (like nav2's map)."""
+    return _profile(1, reliable=True, latched=True)
+
+
 def diagnostics() -> QoSProfile:
     return _profile(DIAGNOSTICS_DEPTH, reliable=True)
 
