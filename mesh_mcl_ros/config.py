@@ -531,6 +531,9 @@ class NodeConfig:
     diagnostics_period_s: float = 1.0
     #: Seed of the localizer's random generator (runs are reproducible).
     seed: int = 0
+    #: Configure and activate at start-up (a plain ``ros2 run``); false: wait for a lifecycle
+    #: manager (nav2's ``lifecycle_manager``) to drive configure / activate.
+    autostart: bool = True
 
 
 @dataclass

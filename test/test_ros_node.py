@@ -77,7 +77,7 @@ def cloud_msg(stamp_s: float, points: np.ndarray) -> PointCloud2:
 class Driver:
     """The test side: publishers, subscribers, service clients, and a bounded spin."""
 
-    def __init__(self, ctx: Context, node: LocalizerNode) -> None:
+    def __init__(self, ctx: Context, node: LocalizerNode, wait: bool = True) -> None:
         self.loc_node = node
         self.node = rclpy.create_node('test_driver', context=ctx)
         self.executor = SingleThreadedExecutor(context=ctx)
@@ -100,9 +100,10 @@ class Driver:
                               qos.diagnostics())
         self.reinit = n.create_client(Empty, 'reinitialize_global_localization')
         self.nomotion = n.create_client(Empty, 'request_nomotion_update')
-        assert self.spin_until(lambda: self.points_pub.get_subscription_count() > 0
-                               and self.odom_pub.get_subscription_count() > 0
-                               and self.node.count_publishers('pose') > 0, 10.0)
+        assert not wait or self.spin_until(
+            lambda: self.points_pub.get_subscription_count() > 0
+            and self.odom_pub.get_subscription_count() > 0
+            and self.node.count_publishers('pose') > 0, 10.0)
 
     def spin_until(self, cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -110,9 +111,9 @@ class Driver:
             self.executor.spin_once(timeout_sec=0.005)
         return cond()
 
-    def call(self, client, timeout_s: float = 5.0):
+    def call(self, client, timeout_s: float = 5.0, request=None):
         assert client.wait_for_service(timeout_sec=timeout_s)
-        future = client.call_async(Empty.Request())
+        future = client.call_async(Empty.Request() if request is None else request)
         assert self.spin_until(future.done, timeout_s), 'service call timed out'
         return future.result()
 
@@ -345,3 +346,88 @@ def test_rviz_config_shows_the_node_topics():
     assert topics == {'map_mesh', 'particle_cloud', 'hypotheses', 'pose', 'points'}
     assert manager['Global Options']['Fixed Frame'] == 'map'
     assert any(d['Class'] == 'rviz_default_plugins/TF' for d in manager['Displays'])
+
+
+
+def test_lifecycle_driven_through_lifecycle_msgs_services(capfd):
+    """nav2's lifecycle manager path: unconfigured -> configure -> activate -> deactivate ->
+    activate -> deactivate -> cleanup -> shutdown through ~/change_state, publishing poses only
+    while active, the particles kept over a deactivation."""
+    from lifecycle_msgs.msg import State, Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    rng = np.random.default_rng(5)
+    stamps, base = walk(8.0, still=True)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides(**{'node.autostart': False}))
+        drv = Driver(ctx, node, wait=False)
+        change = drv.node.create_client(ChangeState, '/mesh_mcl_localizer/change_state')
+        get = drv.node.create_client(GetState, '/mesh_mcl_localizer/get_state')
+
+        def go(transition: int) -> bool:
+            req = ChangeState.Request()
+            req.transition.id = transition
+            return drv.call(change, request=req).success
+
+        def state() -> int:
+            return drv.call(get, request=GetState.Request()).current_state.id
+
+        def feed(start: int, stop: int) -> None:
+            for i in range(start, stop):
+                drv.odom_pub.publish(odom_msg(stamps[i], base[i]))
+                if i % 10 == 0:
+                    drv.points_pub.publish(cloud_msg(stamps[i] + 0.004, cloud(rng)))
+                drv.spin_until(lambda: False, 0.01)
+
+        try:
+            assert state() == State.PRIMARY_STATE_UNCONFIGURED and node.localizer is None
+            assert go(Transition.TRANSITION_CONFIGURE)
+            assert state() == State.PRIMARY_STATE_INACTIVE and node.localizer is not None
+            feed(0, 40)                           # not subscribed yet: nothing happens
+            assert not drv.poses and node.localizer.counters.clouds == 0
+            assert go(Transition.TRANSITION_ACTIVATE)
+            assert state() == State.PRIMARY_STATE_ACTIVE
+            assert drv.spin_until(lambda: drv.points_pub.get_subscription_count() > 0)
+            feed(40, 200)
+            assert drv.spin_until(lambda: len(drv.poses) > 0)
+            assert go(Transition.TRANSITION_DEACTIVATE)
+            assert state() == State.PRIMARY_STATE_INACTIVE
+            particles = node.localizer.filter.particles.copy()
+            n_poses, updates = len(drv.poses), node.localizer.counters.updates
+            feed(200, 300)
+            assert len(drv.poses) == n_poses and node.localizer.counters.updates == updates
+            np.testing.assert_array_equal(node.localizer.filter.particles, particles)
+            assert go(Transition.TRANSITION_ACTIVATE)
+            feed(300, 400)
+            assert drv.spin_until(lambda: len(drv.poses) > n_poses)
+            assert go(Transition.TRANSITION_DEACTIVATE)
+            assert go(Transition.TRANSITION_CLEANUP)
+            assert state() == State.PRIMARY_STATE_UNCONFIGURED and node.localizer is None
+            assert go(Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)
+            assert state() == State.PRIMARY_STATE_FINALIZED
+        finally:
+            drv.close()
+
+
+def test_a_bad_model_path_leaves_the_node_unconfigured(capfd):
+    from lifecycle_msgs.msg import State, Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    with ros_context() as ctx:
+        node = LocalizerNode(context=ctx, parameter_overrides=small_overrides(**{
+            'node.autostart': False, 'node.mesh_file': 'hall',
+            'node.model_file': '/nonexistent/model.pt'}))
+        drv = Driver(ctx, node, wait=False)
+        change = drv.node.create_client(ChangeState, '/mesh_mcl_localizer/change_state')
+        get = drv.node.create_client(GetState, '/mesh_mcl_localizer/get_state')
+        try:
+            req = ChangeState.Request()
+            req.transition.id = Transition.TRANSITION_CONFIGURE
+            assert not drv.call(change, 30.0, req).success
+            assert drv.call(get, request=GetState.Request()).current_state.id == \
+                State.PRIMARY_STATE_UNCONFIGURED
+            assert node.localizer is None and node.configure_error is not None
+        finally:
+            drv.close()
+    err = capfd.readouterr().err
+    assert 'configure failed, staying unconfigured' in err and '/nonexistent/model.pt' in err

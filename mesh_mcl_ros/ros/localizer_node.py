@@ -37,7 +37,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Empty
 from visualization_msgs.msg import Marker, MarkerArray
@@ -77,24 +77,30 @@ class NodeCounters:
     initialpose_rejected: int = 0
 
 
-class LocalizerNode(Node):
-    """The localizer node. ``core`` builds the Localizer (inject sources for tests);
-    other keyword arguments go to ``rclpy.node.Node`` (``context``, ``parameter_overrides``)."""
+class LocalizerNode(LifecycleNode):
+    """The localizer, an rclpy lifecycle node (nav2's lifecycle manager drives it through the
+    standard ``lifecycle_msgs`` services). ``core`` builds the Localizer (inject sources for
+    tests); other keyword arguments go to ``rclpy.node.Node`` (``context``,
+    ``parameter_overrides``).
+
+    States: *configure* builds the Localizer (mesh and model loaded; a clear error leaves the
+    node unconfigured with the reason in the log) and the publishers; *activate* starts the
+    subscriptions, services and diagnostics timer and publishes the map mesh; *deactivate*
+    stops them (publishers off) but keeps the particles; *cleanup* frees the Localizer.
+    ``node.autostart`` (default true) configures and activates at construction, so
+    ``ros2 run mesh_mcl_ros localizer`` works as a plain node (and a configuration error
+    raises, as before).
+    """
 
     def __init__(self, core: Optional[Core] = None, *, node_name: str = NODE_NAME,
                  **node_kwargs: Any) -> None:
-        # The core pulls in open3d and trimesh; importing it here, after rclpy.init, keeps
-        # Ctrl-C during start-up working (trimesh's optional imports swallow
-        # KeyboardInterrupt; rclpy's own handler then still shuts the context down).
-        from mesh_mcl_ros.localizer import CoreFactory, validate_config
-
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self)
-        validate_config(self.config)
-        node = self.config.node
-        self.localizer = (core or CoreFactory())(self.config, self.get_logger())
+        self._core = core
+        self.localizer: Optional[Localizer] = None
         self.counters = NodeCounters()
-        self.frames = {'odom': node.odom_frame_id, 'base': node.base_frame_id}
+        self.frames = {'odom': self.config.node.odom_frame_id,
+                       'base': self.config.node.base_frame_id}
         self.last_update: Optional[Update] = None
         #: receive -> pose published of the last update, ms (the bench reads it).
         self.last_latency_ms = float('nan')
@@ -104,28 +110,111 @@ class LocalizerNode(Node):
         self._requests: list[tuple[Any, ...]] = []
         self._stop = False
         self._last_stamp_ns = 0
+        self._worker: Optional[threading.Thread] = None
+        self._inputs: list[Any] = []          # subscriptions, services, timer (while active)
+        #: why the last configure failed (None: it did not)
+        self.configure_error: Optional[Exception] = None
+        if self.config.node.autostart:
+            self.trigger_configure()
+            if self.configure_error is not None:
+                raise self.configure_error
+            self.trigger_activate()
 
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, 'pose', qos.pose())
-        self.particles_pub = self.create_publisher(PoseArray, 'particle_cloud',
-                                                   qos.particle_cloud())
-        self.hypotheses_pub = self.create_publisher(MarkerArray, 'hypotheses', qos.hypotheses())
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
-                                                     qos.diagnostics())
-        self.map_mesh_pub = self.create_publisher(Marker, 'map_mesh', qos.map_mesh())
-        self.publish_map_mesh()
-        self.create_subscription(PointCloud2, 'points', self._on_points,
-                                 qos.points(node.points_qos_depth, node.points_qos_reliable))
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos.odom(node.odom_qos_depth))
-        self.create_subscription(PoseWithCovarianceStamped, 'initialpose', self._on_initialpose,
-                                 qos.initialpose(node.initialpose_qos_depth))
-        self.create_service(Empty, 'reinitialize_global_localization', self._on_reinitialize)
-        self.create_service(Empty, 'request_nomotion_update', self._on_nomotion)
-        self.create_timer(node.diagnostics_period_s, self.publish_diagnostics)
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        # The core pulls in open3d and trimesh; importing it here, after rclpy.init, keeps
+        # Ctrl-C during start-up working (trimesh's optional imports swallow
+        # KeyboardInterrupt; rclpy's own handler then still shuts the context down).
+        from mesh_mcl_ros.localizer import CoreFactory, validate_config
+
+        self.configure_error = None
+        try:
+            validate_config(self.config)
+            self.localizer = (self._core or CoreFactory())(self.config, self.get_logger())
+        except MeshMclError as exc:
+            self.configure_error = exc
+            self.get_logger().error(f'configure failed, staying unconfigured: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self.pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, 'pose',
+                                                        qos.pose())
+        self.particles_pub = self.create_lifecycle_publisher(PoseArray, 'particle_cloud',
+                                                             qos.particle_cloud())
+        self.hypotheses_pub = self.create_lifecycle_publisher(MarkerArray, 'hypotheses',
+                                                              qos.hypotheses())
+        self.diagnostics_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics',
+                                                               qos.diagnostics())
+        self.map_mesh_pub = self.create_lifecycle_publisher(Marker, 'map_mesh', qos.map_mesh())
+        self._stop = False
         self._worker = threading.Thread(target=self._run, name='localizer-worker', daemon=True)
         self._worker.start()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        node = self.config.node
+        self._inputs = [
+            self.create_subscription(PointCloud2, 'points', self._on_points,
+                                     qos.points(node.points_qos_depth,
+                                                node.points_qos_reliable)),
+            self.create_subscription(Odometry, 'odom', self._on_odom,
+                                     qos.odom(node.odom_qos_depth)),
+            self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
+                                     self._on_initialpose,
+                                     qos.initialpose(node.initialpose_qos_depth)),
+            self.create_service(Empty, 'reinitialize_global_localization',
+                                self._on_reinitialize),
+            self.create_service(Empty, 'request_nomotion_update', self._on_nomotion),
+            self.create_timer(node.diagnostics_period_s, self.publish_diagnostics),
+        ]
+        result = super().on_activate(state)
+        self.publish_map_mesh()
         self.get_logger().info(
             f'localizing in "{node.global_frame_id}" with {self.config.filter.num_particles} '
             f'particles, updates <= {node.max_update_rate_hz} Hz')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._drop_inputs()
+        self.get_logger().info('deactivated: not listening or publishing; particles kept')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_worker()
+        for name in ('pose_pub', 'particles_pub', 'hypotheses_pub', 'diagnostics_pub',
+                     'map_mesh_pub'):
+            pub = getattr(self, name, None)
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+                setattr(self, name, None)
+        self.localizer = None
+        self.last_update = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._drop_inputs()
+        self._stop_worker()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _drop_inputs(self) -> None:
+        for entity in self._inputs:
+            if hasattr(entity, 'cancel'):          # the timer
+                entity.cancel()
+                self.destroy_timer(entity)
+            elif hasattr(entity, 'srv_type'):
+                self.destroy_service(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._inputs = []
+        with self._cond:
+            self._slot = None
+
+    def _stop_worker(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        w = self._worker
+        if w is not None and w.is_alive() and threading.current_thread() is not w:
+            w.join(timeout=WORKER_JOIN_S)
+        self._worker = None
 
     # ------------------------------------------------------------------ callbacks (fast)
     def _on_points(self, msg: PointCloud2) -> None:
@@ -326,11 +415,7 @@ class LocalizerNode(Node):
         return now if now > 0 else self._last_stamp_ns
 
     def destroy_node(self) -> None:
-        with self._cond:
-            self._stop = True
-            self._cond.notify_all()
-        if self._worker.is_alive() and threading.current_thread() is not self._worker:
-            self._worker.join(timeout=WORKER_JOIN_S)
+        self._stop_worker()
         super().destroy_node()
 
 
