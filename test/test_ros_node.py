@@ -348,7 +348,6 @@ def test_rviz_config_shows_the_node_topics():
     assert any(d['Class'] == 'rviz_default_plugins/TF' for d in manager['Displays'])
 
 
-
 def test_lifecycle_driven_through_lifecycle_msgs_services(capfd):
     """nav2's lifecycle manager path: unconfigured -> configure -> activate -> deactivate ->
     activate -> deactivate -> cleanup -> shutdown through ~/change_state, publishing poses only
