@@ -537,6 +537,20 @@ class NodeConfig:
 
 
 @dataclass
+class InitialPoseConfig:
+    """A known start pose (nav2_amcl's ``set_initial_pose`` and ``initial_pose.x / y / z /
+    yaw``; here ``initial_pose.set`` and the same four names): applied when the node first
+    activates, the particles drawn around it with ``filter.init_sigma_*``. Base pose in
+    ``node.global_frame_id``; metres, radians."""
+
+    set: bool = False
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    yaw: float = 0.0
+
+
+@dataclass
 class Config:
     """All sections. ``Config()`` is the documented default."""
 
@@ -554,6 +568,7 @@ class Config:
     refine: RefineConfig = field(default_factory=RefineConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     node: NodeConfig = field(default_factory=NodeConfig)
+    initial_pose: InitialPoseConfig = field(default_factory=InitialPoseConfig)
 
     # ------------------------------------------------------------------ dict / YAML
     def to_dict(self) -> dict[str, Any]:

@@ -407,11 +407,14 @@ class Localizer:
         self._last_stamp = self._last_odom = self._stamp = None
         self._force_update = True
 
-    def set_initial_pose(self, pose_map_base: np.ndarray, covariance: np.ndarray) -> None:
+    def set_initial_pose(self, pose_map_base: np.ndarray,
+                         covariance: Optional[np.ndarray]) -> None:
         """Draw the particles around a base pose ``(7,)`` in the map frame with covariance
-        ``(6, 6)`` (x, y, z m; roll, pitch, yaw rad; the ``initialpose`` topic)."""
+        ``(6, 6)`` (x, y, z m; roll, pitch, yaw rad; the ``initialpose`` topic; None: the
+        ``filter.init_sigma_*`` std-devs)."""
         pose = np.asarray(pose_map_base, dtype=np.float64).reshape(7)
         self.filter.set_pose(geometry.compose(pose, self.extrinsic),
+                             None if covariance is None else
                              shift_covariance(pose, covariance, self.extrinsic[:3]))
         self._last_stamp = self._last_odom = self._stamp = None
         self._force_update = True

@@ -430,3 +430,25 @@ def test_a_bad_model_path_leaves_the_node_unconfigured(capfd):
             drv.close()
     err = capfd.readouterr().err
     assert 'configure failed, staying unconfigured' in err and '/nonexistent/model.pt' in err
+
+
+def test_initial_pose_parameters_place_the_particles():
+    """nav2_amcl's set_initial_pose / initial_pose.*: here initial_pose.set / .x .y .z .yaw."""
+    stamps, base = walk(2.0, still=True)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides(**{
+            'initial_pose.set': True, 'initial_pose.x': 3.0, 'initial_pose.y': -2.0,
+            'initial_pose.yaw': 1.0}))
+        drv = Driver(ctx, node)
+        try:
+            want = geometry.compose(geometry.make_pose([3.0, -2.0, 0.0],
+                                                       geometry.quat_from_yaw(1.0)), EXTRINSIC)
+
+            def near() -> bool:
+                p = node.localizer.filter.particles
+                return float(np.median(np.linalg.norm(p[:, :2] - want[:2], axis=1))) < 1.0
+            assert drv.spin_until(near)
+            yaw = geometry.yaw_of(node.localizer.filter.particles[:, 3:])
+            assert abs(float(np.median(yaw)) - geometry.yaw_of(want[None, 3:])[0]) < 0.2
+        finally:
+            drv.close()

@@ -114,6 +114,7 @@ class LocalizerNode(LifecycleNode):
         self._inputs: list[Any] = []          # subscriptions, services, timer (while active)
         #: why the last configure failed (None: it did not)
         self.configure_error: Optional[Exception] = None
+        self._initial_pose_applied = False
         if self.config.node.autostart:
             self.trigger_configure()
             if self.configure_error is not None:
@@ -167,6 +168,15 @@ class LocalizerNode(LifecycleNode):
         ]
         result = super().on_activate(state)
         self.publish_map_mesh()
+        ip = self.config.initial_pose
+        if ip.set and not self._initial_pose_applied:
+            from mesh_mcl_ros import geometry
+
+            pose = geometry.make_pose([ip.x, ip.y, ip.z], geometry.quat_from_yaw(ip.yaw))
+            self._request(('initialpose', pose, None))
+            self._initial_pose_applied = True
+            self.get_logger().info(f'initial pose from parameters: x {ip.x}, y {ip.y}, '
+                                   f'z {ip.z}, yaw {ip.yaw}')
         self.get_logger().info(
             f'localizing in "{node.global_frame_id}" with {self.config.filter.num_particles} '
             f'particles, updates <= {node.max_update_rate_hz} Hz')
