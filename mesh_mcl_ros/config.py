@@ -415,6 +415,11 @@ class RefineConfig:
     max_rmse_m: float = 0.06
     max_step_m: float = 1.0
     max_step_deg: float = 10.0
+    #: Feed an accepted registration back: the particles within ``filter.dbscan_eps_m`` of
+    #: the estimate move by its correction. Apartment, light as-built, evaluation seed 2
+    #: (the tuning seed): MCL Continuous Recall@1 m 0.967 -> 0.977, Recall@0.1 m 0.925 ->
+    #: 0.965; seed 1: 0.825 -> 0.818 and 0.753 -> 0.767.
+    recenter: bool = True
 
 
 @dataclass

@@ -369,6 +369,10 @@ class Localizer:
             self.counters.refine_rejected += 1
             return None, reg.reason, ms
         self.counters.refined += 1
+        if rc.recenter:
+            from mesh_mcl_ros.refine import recenter
+
+            recenter(self.filter.particles, sensor_pose, reg.pose, self.config.filter.dbscan_eps_m)
         return reg, '', ms
 
     def deskew(self, stamp: float, points: np.ndarray, times: np.ndarray,

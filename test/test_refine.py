@@ -107,3 +107,20 @@ def test_a_corridor_is_reported_unconstrained_along_its_axis(rng):
 def test_too_few_points_is_an_input_error(room):
     with pytest.raises(InputError, match='at least 6'):
         register(np.zeros((3, 3)), pose(TRUTH, YAW), room, RefineConfig())
+
+
+def test_recenter_moves_the_cluster_by_the_correction_only():
+    from mesh_mcl_ros.refine import recenter
+
+    est = pose([1.0, 2.0, 0.7], 0.3)
+    reg = pose([1.2, 1.9, 0.7], 0.35)
+    near = np.vstack([pose([1.0 + dx, 2.0, 0.7], 0.3 + dy)
+                      for dx, dy in ((0.0, 0.0), (0.5, 0.02), (-0.4, -0.05))])
+    far = pose([8.0, 2.0, 0.7], 1.0)[None]
+    particles = np.vstack([near, far])
+    assert recenter(particles, est, reg, radius_m=1.0) == 3
+    np.testing.assert_allclose(particles[0], reg, atol=1e-12)       # the estimate -> registered
+    for p, q in zip(particles[1:3], near[1:]):                     # a rigid motion of the rest
+        assert np.linalg.norm(p[:3] - reg[:3]) == pytest.approx(np.linalg.norm(q[:3] - est[:3]))
+        assert yaw_error_deg(p, reg) == pytest.approx(yaw_error_deg(q, est), abs=1e-9)
+    np.testing.assert_array_equal(particles[3], far[0])

@@ -91,15 +91,19 @@ def yaw_error_deg(pose: np.ndarray, truth: np.ndarray) -> float:
     return float(np.degrees(abs(np.angle(np.exp(1j * d)))))
 
 
-def refined_pose(est, points: np.ndarray, cfg: Config, mesh_map) -> tuple[np.ndarray, bool]:
+def refined_pose(est, points: np.ndarray, cfg: Config, mesh_map,
+                 pf=None) -> tuple[np.ndarray, bool]:
     """The scored pose of a step: in map mode (``mesh_map`` given) with ``refine.enabled``, a
     converged estimate registered against the mesh (kept when the registration is
-    rejected); else the filter's estimate. Returns (pose (7,), whether it was refined)."""
+    rejected; with ``refine.recenter`` the filter ``pf``'s cluster follows it); else the
+    filter's estimate. Returns (pose (7,), whether it was refined)."""
     if mesh_map is None or not cfg.refine.enabled or not est.converged:
         return est.pose, False
-    from mesh_mcl_ros.refine import register
+    from mesh_mcl_ros.refine import recenter, register
 
     reg = register(points, est.pose, mesh_map, cfg.refine)
+    if reg.accepted and cfg.refine.recenter and pf is not None:
+        recenter(pf.particles, est.pose, reg.pose, cfg.filter.dbscan_eps_m)
     return reg.pose, bool(reg.accepted)
 
 
@@ -142,8 +146,11 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
                 est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])
                 step = t + 1
                 pose = est.pose
+                if cfg.refine.recenter and mesh_map is not None:   # every step, scored or not
+                    pose, refined = refined_pose(est, seq.scans[t], cfg, mesh_map, pf)
                 if reinit_every is None or step % reinit_every == 0:
-                    pose, refined = refined_pose(est, seq.scans[t], cfg, mesh_map)
+                    if not (cfg.refine.recenter and mesh_map is not None):
+                        pose, refined = refined_pose(est, seq.scans[t], cfg, mesh_map)
                     run.refined += refined
                     steps.append(step)
                     errors.append(float(np.linalg.norm(pose[:3] - seq.truth[t, :3])))

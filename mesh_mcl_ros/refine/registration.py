@@ -195,3 +195,17 @@ def _covariance(h: np.ndarray, sigma2: float, degenerate: np.ndarray, scale: np.
     var[~strong] = big ** 2
     cov_s = (vecs * var) @ vecs.T
     return cov_s / np.outer(scale, scale)
+
+
+def recenter(particles: np.ndarray, estimate: np.ndarray, registered: np.ndarray,
+             radius_m: float) -> int:
+    """Move, in place, the particles within ``radius_m`` of the ``estimate`` ``(7,)`` by the
+    registration's correction (the rigid motion taking ``estimate`` to ``registered``, applied
+    in the map frame), so the chosen cluster follows the registered pose
+    (``refine.recenter``). Returns how many moved."""
+    near = np.linalg.norm(particles[:, :3] - estimate[:3], axis=1) <= radius_m
+    if not near.any():
+        return 0
+    correction = geometry.compose(registered, geometry.inverse(estimate))
+    particles[near] = geometry.compose(correction, particles[near])
+    return int(near.sum())
