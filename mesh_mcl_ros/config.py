@@ -357,7 +357,10 @@ class FilterConfig:
     #: mesh (and with ``false``) the filter is the paper's. Chosen on evaluation seed 2
     #: (apartment, light as-built; issue 9 note), reported on seed 1.
     map_likelihood: bool = True
-    map_kappa_s2r: float = 0.0
+    #: With the v3 model of issue 9 kappa 0 measured best (the MoG as proposal only), with
+    #: the v4 model (layout-edited training copies) the paper's 0.5: seed 2 Continuous
+    #: Recall@1 m 0.942 vs 0.897 (seed 1: 0.930 vs 0.815), with map_weight 0.05.
+    map_kappa_s2r: float = 0.5
     map_inject_k: int = 100
     map_inject_sigma_xy_m: float = 2.5
     map_inject_sigma_yaw_deg: float = 3.0
@@ -370,7 +373,7 @@ class FilterConfig:
     map_sigma_per_m: float = 0.05
     map_hit_weight: float = 0.7
     map_max_range_m: float = 20.0
-    map_weight: float = 0.1
+    map_weight: float = 0.05
     #: While tracking (the last estimate converged), the map term is left out of a step when
     #: no particle explains this share of the beams by the hit term (the scan fits nowhere:
     #: an as-built change in front of the sensor; weighing by it then only scatters the

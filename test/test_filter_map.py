@@ -85,12 +85,16 @@ def test_a_scan_that_fits_nowhere_leaves_the_map_term_out(room, rng):
     other = trimesh.creation.box(extents=(30.0, 2.0, 3.0))   # a long corridor: not this room
     other.apply_translation((0, 0, 1.5))
     scan = scan_at(MeshMap.from_trimesh(other), [0.0, 0.0, 0.7], 0.0, rng)
-    cfg = FilterConfig(num_particles=200)
+    cfg = FilterConfig(num_particles=200, map_kappa_s2r=0.0)
     pf = ParticleFilter(cfg, Config().motion, uniform_sampler, rng,
                         map_model=BeamLikelihood(room, cfg, rng))
     before = pf.particles.copy()
     mog = MoG(np.array([[0.0, 0.0, 0.7]]), np.array([[0.5, 0.5]]), np.array([1.0]), 0.5,
               yaws=np.zeros(1), yaw_sigma=0.2, groups=np.zeros(1, int))
+    pf.update(mog, scan)
+    assert pf.map_used              # searching (no converged estimate yet): always weighed
+    pf.weights = np.full(200, 1.0 / 200)
+    pf.tracking = True              # as after a converged estimate
     pf.update(mog, scan)
     assert not pf.map_used
     # map kappa 0 (a MoG with headings): nothing but the prior
