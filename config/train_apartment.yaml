@@ -17,17 +17,18 @@ heading:
   mode: walls
 train:
   seed: 0
-  cache_size: 20000
+  cache_size: 30000
   noise_scale_max: 2.5
   dropout_max: 0.2
-  clutter_variants: 4
-  clutter_fraction: 0.5
+  clutter_variants: 8
+  clutter_fraction: 0.6
+  layout_edits: true
   lr: 0.001
   schedule: cosine
   warmup_steps: 200
   weight_decay: 0.01
   batch_size: 16
   steps_per_epoch: 500
-  epochs: 14
+  epochs: 20
   val_size: 256
   confidence_warmup_steps: 500

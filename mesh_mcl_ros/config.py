@@ -240,14 +240,14 @@ class HeadingConfig:
 
 @dataclass
 class TrainConfig:
-    """Trainer. Defaults: the CPU recipe of issue 9 (AdamW lr 1e-3, cosine, 14 x 500 steps of
-    16 cached scans, about an hour on two CPU cores); ``config/paper.yaml``: the paper's
+    """Trainer. Defaults: the CPU recipe of issue 9 (AdamW lr 1e-3, cosine, 20 x 500 steps of
+    16 cached scans, about an hour on two quiet CPU cores); ``config/paper.yaml``: the paper's
     (Adam, lr 1e-4, batch 16, 512 steps per epoch, 500 epochs, scans simulated on the fly)."""
 
     lr: float = 1e-3
     batch_size: int = 16
     steps_per_epoch: int = 500
-    epochs: int = 14
+    epochs: int = 20
     seed: int = 0
     #: DataLoader worker processes simulating scans.
     num_workers: int = 1
@@ -271,7 +271,7 @@ class TrainConfig:
     #: ``--resume``) and show them again and again with a fresh rotation about z -- the
     #: grouping indices do not change under it, so a step costs only the network (the CPU
     #: recipe, issue 9). 0: simulate every batch on the fly in the data workers (the paper).
-    cache_size: int = 20000
+    cache_size: int = 30000
     #: Cached data only: every cached scan is simulated with the noise sigmas multiplied by
     #: U(1, noise_scale_max) and the dropout probability drawn from U(dropout, dropout_max)
     #: (domain randomisation; 1 and 0 switch it off).
@@ -281,13 +281,16 @@ class TrainConfig:
     #: scaffolds, people, added partition panels; alternately light and heavy density; the
     #: map itself never changes), and the share of the cache simulated in one of them
     #: (0 and 0 switch it off). Without it the apartment model's Recall@1 m fell from 0.50 on
-    #: map scans to 0.13 in the light as-built building.
-    clutter_variants: int = 4
-    clutter_fraction: float = 0.5
+    #: map scans to 0.13 in the light as-built building; 4 clutter-only copies on half the
+    #: cache gave MCL Continuous Recall@1 m 0.41, 8 copies with layout edits on 60 % 0.92.
+    clutter_variants: int = 8
+    clutter_fraction: float = 0.6
     #: Cached data only: when the mesh carries a layout (the benchmark worlds; meshes without
     #: one get clutter only), the cluttered copies also remove partitions and close doors
     #: drawn at random as the as-built levels do (seeds never the evaluation's) -- a building
-    #: that differs from its map the way real sites do, not the evaluation's own edits.
+    #: that differs from its map the way real sites do, not the evaluation's own edits. With
+    #: it (and 8 copies, 30,000 scans, 10,000 steps) the apartment model's light as-built
+    #: place recognition Recall@1 m rose from 0.24 to 0.48 (issue 9 note).
     layout_edits: bool = True
     #: Learning-rate schedule: ``constant`` (paper) or ``cosine`` (to lr_min_factor x lr at the
     #: last step, after ``warmup_steps`` of linear warm-up).
