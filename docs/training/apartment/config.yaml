@@ -95,13 +95,13 @@ heading:
   verify_min_score: 0.5
   verify_shift_steps: 3
   verify_max_shift_m: 1.0
-  refine: true
+  refine: false
   yaw_sigma_deg: 10.0
 train:
   lr: 0.001
   batch_size: 16
   steps_per_epoch: 500
-  epochs: 14
+  epochs: 20
   seed: 0
   num_workers: 1
   val_size: 256
@@ -110,11 +110,12 @@ train:
   torch_threads: 0
   checkpoint_every: 1
   confidence_warmup_steps: 500
-  cache_size: 20000
+  cache_size: 30000
   noise_scale_max: 2.5
   dropout_max: 0.2
-  clutter_variants: 4
-  clutter_fraction: 0.5
+  clutter_variants: 8
+  clutter_fraction: 0.6
+  layout_edits: true
   schedule: cosine
   lr_min_factor: 0.05
   warmup_steps: 200
