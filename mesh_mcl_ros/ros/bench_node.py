@@ -1,10 +1,12 @@
 """``node`` benchmark group: the localizer node in process with real rclpy (FastDDS).
 
-* ``node_latency_ms_p50``: a 64k-ray XT32 PointCloud2 (simulated in the ``hall`` world,
+* ``node_latency_ms_p50``: a 64k-ray XT32 PointCloud2 (simulated in the ``apartment`` world,
   PandarXT layout, ~3 MB) published -> the ``pose`` it causes received by a subscriber in the
   same process (two DDS hops, conversion, preprocessing, observation model, filter step with
   N = 1000 and DBSCAN, pose message). Every cloud triggers an update (rate limit and motion
-  gate off). ``node_internal_latency_ms_p50``: cloud callback entered -> pose published.
+  gate off), without the mesh (the paper's filter). ``node_internal_latency_ms_p50``: cloud
+  callback entered -> pose published. ``node_latency_ms_p50_map_mode``: the same with the
+  mesh loaded (map mode: the beam likelihood per particle; de-skew in both).
 * ``node_dropped_fraction_at_10hz``: clouds published at 10 Hz of wall time (60 s, ``quick``:
   8 s) with odometry at 50 Hz and the shipped gating (updates <= 1 Hz: skipped clouds are
   gated, not dropped): the share of clouds whose information was lost: lost in transport,
@@ -36,7 +38,7 @@ from mesh_mcl_ros.config import Config
 
 log = logging.getLogger(__name__)
 
-WORLD = 'hall'
+WORLD = 'apartment'     # the shipped model's world
 #: Distinct simulated clouds cycled through.
 N_CLOUDS = 4
 LATENCY_REPEATS = 30
@@ -78,7 +80,7 @@ def _source() -> tuple[Any, str]:
 
 
 def _clouds(cfg: Config, rng: np.random.Generator) -> tuple[list, Callable]:
-    """Simulated full-pattern XT32 clouds and the building's pose sampler."""
+    """Simulated full-pattern XT32 clouds and the building (its sampler, its mesh)."""
     from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
     from mesh_mcl_ros.mesh import Building
@@ -87,7 +89,7 @@ def _clouds(cfg: Config, rng: np.random.Generator) -> tuple[list, Callable]:
     building = Building.from_mesh(build_world(WORLD), cfg)
     sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor, full=True), cfg.noise)
     poses = building.sampler.sample(N_CLOUDS, rng)
-    return [xt32_cloud(sim, p, 0.0, rng) for p in poses], building.sampler.sample
+    return [xt32_cloud(sim, p, 0.0, rng) for p in poses], building
 
 
 def _rss_mb() -> float:
@@ -100,7 +102,8 @@ def _rss_mb() -> float:
 class _Rig:
     """The localizer node + a driver node, spun by one executor in a background thread."""
 
-    def __init__(self, ctx: Any, source: Any, sampler: Callable, overrides: dict) -> None:
+    def __init__(self, ctx: Any, source: Any, sampler: Callable, overrides: dict,
+                 building: Any = None) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
@@ -114,7 +117,8 @@ class _Rig:
         from mesh_mcl_ros.ros.localizer_node import LocalizerNode
 
         self.node = LocalizerNode(
-            CoreFactory(source=source, init_sampler=sampler, rng=np.random.default_rng(0)),
+            CoreFactory(source=source, init_sampler=sampler, building=building,
+                        rng=np.random.default_rng(0)),
             context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in
                                               overrides.items()])
         self.driver = rclpy.create_node('bench_driver', context=ctx)
@@ -245,7 +249,8 @@ def run(quick: bool) -> dict:
     cfg = Config()
     rng = np.random.default_rng(0)
     source, source_name = _source()
-    clouds, sampler = _clouds(cfg, rng)
+    clouds, building = _clouds(cfg, rng)
+    sampler = building.sampler.sample
     out: dict = {'node_observation_source': source_name,
                  'node_cloud_points': int(clouds[0].width),
                  'node_cloud_bytes': int(clouds[0].data.size),
@@ -263,6 +268,16 @@ def run(quick: bool) -> dict:
         out['node_latency_ms_p50'] = statistics.median(e2e) if e2e else None
         out['node_internal_latency_ms_p50'] = statistics.median(internal) if internal else None
         out['node_latency_samples'] = len(e2e)
+        # the product configuration: the mesh loaded, so map mode (beam likelihood of 64
+        # beams x N particles) runs; registration only runs once converged (not here:
+        # the clouds come from random poses; `refine_ms_p50` in the filter group)
+        rig = _Rig(ctx, source, sampler, {'node.max_update_rate_hz': 0.0,
+                                          'node.update_min_d': 0.0}, building)
+        try:
+            e2e, _ = _latency(rig, clouds, LATENCY_REPEATS_QUICK if quick else LATENCY_REPEATS)
+        finally:
+            rig.close()
+        out['node_latency_ms_p50_map_mode'] = statistics.median(e2e) if e2e else None
         rig = _Rig(ctx, source, sampler, {})
         try:
             duration = DROP_DURATION_QUICK_S if quick else DROP_DURATION_S
