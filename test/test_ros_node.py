@@ -371,34 +371,40 @@ def test_lifecycle_driven_through_lifecycle_msgs_services(capfd):
         def state() -> int:
             return drv.call(get, request=GetState.Request()).current_state.id
 
+        sent: set[int] = set()
+
         def feed(start: int, stop: int) -> None:
             for i in range(start, stop):
                 drv.odom_pub.publish(odom_msg(stamps[i], base[i]))
                 if i % 10 == 0:
+                    sent.add(round((stamps[i] + 0.004) * NS))
                     drv.points_pub.publish(cloud_msg(stamps[i] + 0.004, cloud(rng)))
                 drv.spin_until(lambda: False, 0.01)
+
+        def mine() -> int:      # poses of this test's clouds (not another test's latched one)
+            return sum(conversions.stamp_ns(m.header.stamp) in sent for m in drv.poses)
 
         try:
             assert state() == State.PRIMARY_STATE_UNCONFIGURED and node.localizer is None
             assert go(Transition.TRANSITION_CONFIGURE)
             assert state() == State.PRIMARY_STATE_INACTIVE and node.localizer is not None
             feed(0, 40)                           # not subscribed yet: nothing happens
-            assert not drv.poses and node.localizer.counters.clouds == 0
+            assert mine() == 0 and node.localizer.counters.clouds == 0
             assert go(Transition.TRANSITION_ACTIVATE)
             assert state() == State.PRIMARY_STATE_ACTIVE
             assert drv.spin_until(lambda: drv.points_pub.get_subscription_count() > 0)
             feed(40, 200)
-            assert drv.spin_until(lambda: len(drv.poses) > 0)
+            assert drv.spin_until(lambda: mine() > 0)
             assert go(Transition.TRANSITION_DEACTIVATE)
             assert state() == State.PRIMARY_STATE_INACTIVE
             particles = node.localizer.filter.particles.copy()
-            n_poses, updates = len(drv.poses), node.localizer.counters.updates
+            n_poses, updates = mine(), node.localizer.counters.updates
             feed(200, 300)
-            assert len(drv.poses) == n_poses and node.localizer.counters.updates == updates
+            assert mine() == n_poses and node.localizer.counters.updates == updates
             np.testing.assert_array_equal(node.localizer.filter.particles, particles)
             assert go(Transition.TRANSITION_ACTIVATE)
             feed(300, 400)
-            assert drv.spin_until(lambda: len(drv.poses) > n_poses)
+            assert drv.spin_until(lambda: mine() > n_poses)
             assert go(Transition.TRANSITION_DEACTIVATE)
             assert go(Transition.TRANSITION_CLEANUP)
             assert state() == State.PRIMARY_STATE_UNCONFIGURED and node.localizer is None
