@@ -28,6 +28,9 @@ IFC_EXTENSIONS = ('.ifc', '.ifczip')
 #: left out too: on a construction site it does not exist yet, in an occupied building it
 #: moves (issue 10); the as-built clutter of the evaluation stands for it.
 IFC_EXCLUDED_TYPES = ('IfcSpace', 'IfcOpeningElement', 'IfcFurnishingElement')
+#: Mesh metadata of an IFC load: triangles per IFC class merged, elements per class left out.
+IFC_CLASSES_KEY = 'ifc_classes'
+IFC_EXCLUDED_KEY = 'ifc_excluded'
 #: A horizontal extent above this (metres) means the file is not in metres (a 2 km building
 #: does not exist; 2,000 mm is a small room).
 MAX_HORIZONTAL_EXTENT_M = 2000.0
@@ -149,17 +152,26 @@ def _load_ifc_file(path: Path, ifcopenshell) -> trimesh.Trimesh:
             v = np.asarray(geometry.verts, dtype=np.float64).reshape(-1, 3)
             f = np.asarray(geometry.faces, dtype=np.int64).reshape(-1, 3)
             if len(f):
-                elements.append((str(shape.guid), int(shape.id), v, f))
+                elements.append((str(shape.guid), int(shape.id), v, f, str(shape.type)))
             if not iterator.next():
                 break
     elements.sort(key=lambda e: (e[0], e[1]))
     vertices, faces, offset = [], [], 0
-    for _, _, v, f in elements:
+    classes: dict[str, int] = {}
+    for _, _, v, f, kind in elements:
         vertices.append(v)
         faces.append(f + offset)
         offset += len(v)
+        classes[kind] = classes.get(kind, 0) + len(f)
     if not faces:
         raise MeshLoadError(
             f'{path}: the IFC model has no element geometry (only spaces/openings?); '
             'export it with 3-D body representations')
-    return trimesh.Trimesh(np.vstack(vertices), np.vstack(faces), process=True)
+    mesh = trimesh.Trimesh(np.vstack(vertices), np.vstack(faces), process=True)
+    # what went in and what was left out, for `mesh-mcl inspect`
+    mesh.metadata[IFC_CLASSES_KEY] = dict(sorted(classes.items()))
+    left_out: dict[str, int] = {}
+    for e in excluded:
+        left_out[e.is_a()] = left_out.get(e.is_a(), 0) + 1
+    mesh.metadata[IFC_EXCLUDED_KEY] = dict(sorted(left_out.items()))
+    return mesh
