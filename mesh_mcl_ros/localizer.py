@@ -320,11 +320,12 @@ class Localizer:
         self._newest_cloud = stamp
         if not self._due(stamp, odom):
             return None
-        if times is not None and node.deskew:
-            points_sensor = self.deskew(stamp, np.asarray(points_sensor), times, odom)
         try:
-            points = preprocess(np.asarray(points_sensor, dtype=np.float32),
-                                self.config.preprocess, self.rng)
+            if times is not None and node.deskew:
+                points = self._sample_and_deskew(stamp, points_sensor, times, odom)
+            else:
+                points = preprocess(np.asarray(points_sensor, dtype=np.float32),
+                                    self.config.preprocess, self.rng)
         except InputError as exc:
             self.counters.dropped_invalid += 1
             self.log.warning(f'cloud at {stamp:.3f} s skipped: {exc}')
@@ -374,6 +375,22 @@ class Localizer:
 
             recenter(self.filter.particles, sensor_pose, reg.pose, self.config.filter.dbscan_eps_m)
         return reg, '', ms
+
+    def _sample_and_deskew(self, stamp: float, points_sensor: np.ndarray, times: np.ndarray,
+                           odom: np.ndarray) -> np.ndarray:
+        """:func:`~mesh_mcl_ros.lidar.preprocess` with de-skewing: the same range cut and
+        random draw of ``preprocess.num_points`` points, then only those are de-skewed (a
+        point's range does not depend on the frame it is expressed in, so the order does not
+        change the result; it saves de-skewing the other ~60,000 points of a sweep)."""
+        from mesh_mcl_ros.lidar.preprocess import sample_indices, valid_mask
+
+        pts = np.asarray(points_sensor, dtype=np.float32)
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        if len(times) != len(pts):
+            raise InputError(f'{len(times)} point times for {len(pts)} points')
+        pre = self.config.preprocess
+        idx = sample_indices(np.flatnonzero(valid_mask(pts, pre)), pre, self.rng)
+        return np.asarray(self.deskew(stamp, pts[idx], times[idx], odom), dtype=np.float32)
 
     def deskew(self, stamp: float, points: np.ndarray, times: np.ndarray,
                odom_at_stamp: np.ndarray) -> np.ndarray:
