@@ -49,6 +49,7 @@ import numpy as np
 from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import InputError, ModelFileError
+from mesh_mcl_ros.metrics import yaw_errors_deg
 from mesh_mcl_ros.model.mog import MoG
 
 
@@ -402,10 +403,10 @@ def make_record(update: 'NodeUpdate', gt_stamps_s: np.ndarray, gt_poses: np.ndar
     true_yaw = float(np.interp(stamp_s, np.asarray(gt_stamps_s, np.float64),
                                np.unwrap(geometry.yaw_of(gt_poses[:, 3:]))))
     yaw = float(geometry.yaw_of(update.pose[3:]))
-    heading_error = abs(float(np.angle(np.exp(1j * (yaw - true_yaw)))))
+    heading_error_deg = float(yaw_errors_deg(yaw, true_yaw))
     return UpdateRecord(
         index=update.index, t_s=(update.stamp_ns - start_ns) / 1e9, stamp_ns=update.stamp_ns,
-        position=pos, yaw=yaw, truth=truth, heading_error_deg=float(np.degrees(heading_error)),
+        position=pos, yaw=yaw, truth=truth, heading_error_deg=heading_error_deg,
         error_m=float(np.linalg.norm(pos - truth)), beta=_value(update.values, 'beta'),
         clusters=int(_value(update.values, 'clusters', 0)),
         converged=update.values.get('converged') == 'true',

@@ -31,7 +31,7 @@ from mesh_mcl_ros.evaluation.methods import Method, make_methods, predict_all
 from mesh_mcl_ros.evaluation.place_recognition import place_errors, query_positions
 from mesh_mcl_ros.evaluation.recovery import RecoveryRun, plan_trials, run_recovery
 from mesh_mcl_ros.evaluation.sequences import QuerySequence, storey_of, storeys
-from mesh_mcl_ros.metrics import summarize_errors
+from mesh_mcl_ros.metrics import summarize_errors, summarize_yaw
 
 log = logging.getLogger(__name__)
 
@@ -82,11 +82,8 @@ class EvaluationResult:
         def mcl(runs: dict[str, ModeRun]) -> dict[str, dict[str, float]]:
             out = {}
             for m, r in runs.items():
-                row = summarize_errors(r.all_errors(), self.radii_m)
-                yaw = r.all_yaw_errors()
-                row['median_yaw_error_deg'] = float(np.median(yaw)) if len(yaw) else None
-                row['p90_yaw_error_deg'] = float(np.percentile(yaw, 90)) if len(yaw) else None
-                out[m] = row
+                out[m] = {**summarize_errors(r.all_errors(), self.radii_m),
+                          **summarize_yaw(r.all_yaw_errors())}
             return out
 
         return {

@@ -64,3 +64,18 @@ def steps_to_recover(errors: np.ndarray, radius_m: float = 1.0) -> int | None:
         return None
     outside = np.flatnonzero(~(e <= radius_m))
     return int(outside[-1]) + 2 if len(outside) else 1
+
+
+def yaw_errors_deg(yaw: np.ndarray, true_yaw: np.ndarray) -> np.ndarray:
+    """``|yaw - true_yaw|`` wrapped to [0, 180] degrees, elementwise (radians in)."""
+    d = np.asarray(yaw, float) - np.asarray(true_yaw, float)
+    return np.degrees(np.abs(np.angle(np.exp(1j * d))))
+
+
+def summarize_yaw(errors_deg: np.ndarray) -> dict[str, float | None]:
+    """``{'median_yaw_error_deg', 'p90_yaw_error_deg'}`` of heading errors (None when empty)."""
+    e = np.asarray(errors_deg, float).reshape(-1)
+    if len(e) == 0:
+        return {'median_yaw_error_deg': None, 'p90_yaw_error_deg': None}
+    return {'median_yaw_error_deg': float(np.median(e)),
+            'p90_yaw_error_deg': float(np.percentile(e, 90))}

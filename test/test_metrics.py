@@ -51,3 +51,13 @@ def test_steps_to_recover():
     assert steps_to_recover([9.0, 0.5, 2.0]) is None
     assert steps_to_recover([9.0, 2.5, 1.9], radius_m=2.0) == 3
     assert steps_to_recover([]) is None
+
+
+def test_yaw_errors_wrap_and_summarize():
+    from mesh_mcl_ros.metrics import summarize_yaw, yaw_errors_deg
+
+    e = yaw_errors_deg(np.array([3.1, 0.0, np.pi / 2]), np.array([-3.1, 2 * np.pi, -np.pi / 2]))
+    np.testing.assert_allclose(e, [np.degrees(2 * np.pi - 6.2), 0.0, 180.0], atol=1e-9)
+    s = summarize_yaw(np.arange(11.0))
+    assert s == {'median_yaw_error_deg': 5.0, 'p90_yaw_error_deg': 9.0}
+    assert summarize_yaw([]) == {'median_yaw_error_deg': None, 'p90_yaw_error_deg': None}

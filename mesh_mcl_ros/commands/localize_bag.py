@@ -146,7 +146,8 @@ def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
           radii_m: list[float]) -> dict:
     """Metrics of the estimates against ground truth interpolated at their stamps (only
     estimates inside the ground truth's time span count)."""
-    from mesh_mcl_ros.metrics import position_errors, summarize_errors
+    from mesh_mcl_ros.metrics import (position_errors, summarize_errors, summarize_yaw,
+                                      yaw_errors_deg)
 
     gt_stamps = np.asarray(gt_stamps, float)
     inside = (result.stamps >= gt_stamps.min()) & (result.stamps <= gt_stamps.max())
@@ -158,10 +159,8 @@ def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
     errors = position_errors(result.poses[inside, :3], truth)
     out = summarize_errors(errors, radii_m)
     true_yaw = np.interp(t, gt_stamps, np.unwrap(geometry.yaw_of(gt_poses[:, 3:])))
-    d = geometry.yaw_of(result.poses[inside, 3:]) - true_yaw
-    yaw = np.degrees(np.abs(np.angle(np.exp(1j * d))))
-    out['median_yaw_error_deg'] = float(np.median(yaw))
-    out['p90_yaw_error_deg'] = float(np.percentile(yaw, 90))
+    out.update(summarize_yaw(yaw_errors_deg(geometry.yaw_of(result.poses[inside, 3:]),
+                                            true_yaw)))
     out['scored'] = int(inside.sum())
     out['final_error_m'] = float(errors[-1])
     return out

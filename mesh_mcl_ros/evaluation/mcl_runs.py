@@ -86,9 +86,11 @@ def make_filter(method: Method, cfg: Config, init_sampler: InitSampler,
 
 
 def yaw_error_deg(pose: np.ndarray, truth: np.ndarray) -> float:
-    """|yaw(pose) - yaw(truth)| in degrees, wrapped to [0, 180]."""
-    d = geometry.yaw_of(np.asarray(pose)[None, 3:])[0] - geometry.yaw_of(truth[None, 3:])[0]
-    return float(np.degrees(abs(np.angle(np.exp(1j * d)))))
+    """|yaw(pose) - yaw(truth)| of two ``(7,)`` poses in degrees, wrapped to [0, 180]."""
+    from mesh_mcl_ros.metrics import yaw_errors_deg
+
+    return float(yaw_errors_deg(geometry.yaw_of(np.asarray(pose)[None, 3:]),
+                                geometry.yaw_of(np.asarray(truth)[None, 3:]))[0])
 
 
 def refined_pose(est, points: np.ndarray, cfg: Config, mesh_map,
@@ -137,6 +139,7 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
             pf = make_filter(method, cfg, init_sampler, np.random.default_rng([seed, stream, s]),
                              mesh_map)
             steps, errors, yaw_errors, snaps = [], [], [], []
+            feedback = cfg.refine.recenter
             wanted = set(snapshot_sequences.get(s, ()))
             for t in range(len(seq)):
                 fresh = t == 0 or (reinit_every is not None and t % reinit_every == 0)
@@ -145,12 +148,12 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
                 delta, dt = step_inputs(seq, t, fresh)
                 est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])
                 step = t + 1
-                pose = est.pose
-                if cfg.refine.recenter and mesh_map is not None:   # every step, scored or not
+                scored = reinit_every is None or step % reinit_every == 0
+                # with refine.recenter the registration feeds the filter: run it every step
+                pose, refined = est.pose, False
+                if scored or (feedback and mesh_map is not None):
                     pose, refined = refined_pose(est, seq.scans[t], cfg, mesh_map, pf)
-                if reinit_every is None or step % reinit_every == 0:
-                    if not (cfg.refine.recenter and mesh_map is not None):
-                        pose, refined = refined_pose(est, seq.scans[t], cfg, mesh_map)
+                if scored:
                     run.refined += refined
                     steps.append(step)
                     errors.append(float(np.linalg.norm(pose[:3] - seq.truth[t, :3])))

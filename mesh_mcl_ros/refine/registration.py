@@ -117,8 +117,8 @@ def register(points: np.ndarray, initial_pose: np.ndarray, mesh_map,
                       cfg.rotation_scale_m])
     converged = False
     iterations = 0
-    degenerate = np.empty((0, 6))
-    h = np.zeros((6, 6))
+    # eigen-decomposition of the last (scaled) normal matrix: no pair yet = all unconstrained
+    vals, vecs, strong = np.zeros(6), np.eye(6), np.zeros(6, bool)
     sigma2 = 0.0
     ranges = np.linalg.norm(pts, axis=1)
     for iterations in range(1, cfg.max_iterations + 1):
@@ -143,7 +143,6 @@ def register(points: np.ndarray, initial_pose: np.ndarray, mesh_map,
         hs = h / np.outer(scale, scale)
         vals, vecs = np.linalg.eigh(hs)
         strong = vals >= cfg.degenerate_ratio * max(vals.max(), 1e-12)
-        degenerate = vecs[:, ~strong].T
         step_s = -vecs[:, strong] @ ((vecs[:, strong].T @ (g / scale)) / vals[strong])
         delta = step_s / scale
         d_rot, d_trans = _exp(delta)
@@ -162,7 +161,8 @@ def register(points: np.ndarray, initial_pose: np.ndarray, mesh_map,
     rmse = float(np.sqrt(np.mean(dist[inl] ** 2))) if inl.any() else float('inf')
     step_m = float(np.linalg.norm(trans - init[:3]))
     step_deg = float(np.degrees(geometry.angle_between(init[3:], pose[3:])))
-    covariance = _covariance(h, max(sigma2, 1e-6), degenerate, scale, cfg)
+    covariance = _covariance(vals, vecs, strong, max(sigma2, 1e-6), scale, cfg)
+    degenerate = vecs[:, ~strong].T
 
     reason = ''
     if not converged:
@@ -180,13 +180,12 @@ def register(points: np.ndarray, initial_pose: np.ndarray, mesh_map,
                         inlier_fraction, rmse, iterations, step_m, step_deg, degenerate)
 
 
-def _covariance(h: np.ndarray, sigma2: float, degenerate: np.ndarray, scale: np.ndarray,
-                cfg: RefineConfig) -> np.ndarray:
-    """``sigma^2 H^-1`` on the constrained subspace (scaled), ``unconstrained_sigma_*`` along
-    the degenerate directions; back in metres / radians, order (v, w) = ROS (x..z, rx..rz)."""
-    hs = h / np.outer(scale, scale)
-    vals, vecs = np.linalg.eigh(hs)
-    strong = vals >= cfg.degenerate_ratio * max(vals.max(), 1e-12)
+def _covariance(vals: np.ndarray, vecs: np.ndarray, strong: np.ndarray, sigma2: float,
+                scale: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """``sigma^2 H^-1`` on the constrained subspace of the scaled normal matrix (eigenvalues
+    ``vals``, eigenvectors ``vecs``, ``strong`` the constrained ones),
+    ``unconstrained_sigma_*`` along the degenerate directions; back in metres / radians,
+    order (v, w) = ROS (x..z, rx..rz)."""
     var = np.empty(6)
     var[strong] = sigma2 / vals[strong]
     # a degenerate direction: the larger of the two sigmas, in scaled units (metres)
