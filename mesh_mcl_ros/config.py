@@ -67,6 +67,31 @@ class PreprocessConfig:
 
 
 @dataclass
+class MeshConfig:
+    """Reading IFC building models (mesh_mcl_ros.mesh.ifc); meshes (PLY, OBJ, ...) are used as
+    stored."""
+
+    #: IFC classes left out of the map (subclasses included), each for a reason:
+    #: IfcSpace (room volumes, not surfaces), IfcOpeningElement (the voids cut for doors and
+    #: windows), IfcFurnishingElement / IfcFurniture / IfcSystemFurnitureElement (absent on a
+    #: construction site, moved in an occupied building), IfcSite (terrain solids are not cut by
+    #: basements: a basement would lie inside the ground), IfcAnnotation / IfcVirtualElement
+    #: (drawing aids and virtual boundaries, nothing a LiDAR sees).
+    ifc_exclude: list[str] = field(default_factory=lambda: [
+        'IfcSpace', 'IfcOpeningElement', 'IfcFurnishingElement', 'IfcFurniture',
+        'IfcSystemFurnitureElement', 'IfcSite', 'IfcAnnotation', 'IfcVirtualElement'])
+    #: Classes loaded as the door layer: held out of the map when ifc_doors is "open".
+    ifc_door_classes: list[str] = field(default_factory=lambda: ['IfcDoor'])
+    #: "open": the map has door openings (walks pass; the leaves are kept aside for the
+    #: as-built variants and the training copies, which close some); "closed": the leaves are
+    #: in the map as the file has them (IFC exports draw every door closed).
+    ifc_doors: str = 'open'
+    #: Turn every element's solid outward before merging (IFC exports may carry inverted
+    #: elements; the floor rule with floors.check_normals reads face normals).
+    ifc_orient: bool = True
+
+
+@dataclass
 class FloorConfig:
     """Standable-floor extraction (paper Sec. III-A)."""
 
@@ -75,6 +100,11 @@ class FloorConfig:
     #: ceiling heights).
     min_clearance_m: float = 2.0
     max_clearance_m: float = 10.0
+    #: Walks (evaluation, demo, simulate-bag) may also use floor with this much headroom (a
+    #: person is 1.8 m; built stairs often have less than 2 m under the slab edge above them,
+    #: the FZK-Haus's 1.97 m). Paper: silent (its walks are recordings). Training poses keep
+    #: the 2-10 m rule.
+    walk_min_clearance_m: float = 1.8
     #: Also require the hit face to point up (normal z >= cos(max_slope_deg)) and the space
     #: above it to be outside every solid (mesh_mcl_ros.mesh.floors). Paper: silent; the 2-10 m
     #: rule alone accepts the slab under IFC walls and stair steps. Needs outward normals.
@@ -568,6 +598,7 @@ class Config:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    mesh: MeshConfig = field(default_factory=MeshConfig)
     floors: FloorConfig = field(default_factory=FloorConfig)
     volume: VolumeConfig = field(default_factory=VolumeConfig)
     poses: PoseConfig = field(default_factory=PoseConfig)

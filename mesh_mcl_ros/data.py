@@ -48,7 +48,7 @@ class Scene:
         sample_poses: ``(n, rng) -> (n, 7)`` sensor poses, map frame.
         simulate: ``(poses (B, 7), rng) -> (B, N, 3)`` float32 preprocessed scans, sensor
             frame; raises :class:`InputError` when a pose sees nothing.
-        fingerprint: mesh fingerprint (sha256 of vertices + faces).
+        fingerprint: mesh fingerprint (``MeshMap.fingerprint``).
         volume_m3: navigable volume V, m^3.
         bounds: ``(2, 3)`` ``[min, max]`` corner of the mesh, metres.
     """
@@ -68,6 +68,9 @@ class Scene:
     num_variants: int = 0
     #: The map's wall-direction histogram (``mesh.walls``), for the heading search.
     wall_histogram: np.ndarray | None = None
+    #: ``MeshMap.legacy_fingerprint``: checkpoints written before the order-independent
+    #: fingerprint carry it (``--resume`` accepts both).
+    legacy_fingerprint: str = ''
 
 
 class SceneSource(Protocol):
@@ -119,6 +122,7 @@ class BuildingSource:
             sample_poses=building.sampler.sample,
             simulate=lambda poses, rng: sim.scan_batch(poses, rng, pre),
             fingerprint=building.mesh_map.fingerprint,
+            legacy_fingerprint=building.mesh_map.legacy_fingerprint,
             volume_m3=float(building.volume_m3),
             bounds=np.asarray(building.mesh_map.bounds, dtype=np.float64),
             simulate_noisy=simulate_noisy,
@@ -135,19 +139,21 @@ CLUTTER_SEED_BASE = 10_000
 def clutter_variants(mesh: trimesh.Trimesh, cfg: Config, n: int) -> list:
     """``n`` cluttered variants of the map (``mesh.Building`` each) for training: generic clutter
     and added partition panels (``worlds.as_built``; with ``train.layout_edits`` and a mesh
-    that carries a layout also removed partitions and closed doors), alternately at the
+    that carries a layout also removed partitions and closed doors, and an IFC model's door
+    leaves closed: each door is drawn open or closed per copy), alternately at the
     ``light`` and ``heavy`` density, seeds ``CLUTTER_SEED_BASE + k``. The map itself is never
     changed."""
     if n <= 0:
         return []
     from mesh_mcl_ros.mesh import Building
+    from mesh_mcl_ros.mesh.ifc import DOOR_LEAVES_KEY
     from mesh_mcl_ros.worlds.asbuilt import as_built
     from mesh_mcl_ros.worlds.primitives import LAYOUT_KEY, PARTS_KEY
 
     base = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
     if cfg.train.layout_edits:   # the layout (parts, doors) lets as_built edit partitions/doors
         base.metadata.update({k: v for k, v in mesh.metadata.items()
-                              if k in (PARTS_KEY, LAYOUT_KEY)})
+                              if k in (PARTS_KEY, LAYOUT_KEY, DOOR_LEAVES_KEY)})
     try:
         return [Building.from_mesh(as_built(base, ('light', 'heavy')[k % 2],
                                             CLUTTER_SEED_BASE + k), cfg) for k in range(n)]

@@ -209,7 +209,7 @@ def build_scene(opts: DemoOptions, cfg: Config) -> DemoScene:
     from mesh_mcl_ros.mesh import Building, load_mesh, MeshMap
     from mesh_mcl_ros.worlds import as_built, build_world
 
-    map_mesh = load_mesh(Path(opts.mesh)) if opts.mesh else \
+    map_mesh = load_mesh(Path(opts.mesh), cfg.mesh) if opts.mesh else \
         build_world(opts.world or DEFAULT_WORLD, WORLD_SEED)
     building = Building.from_mesh(map_mesh, cfg)
     world_map = building.mesh_map if opts.as_built == 'none' else \
@@ -280,7 +280,7 @@ def load_model(path: Path, scene: DemoScene, cfg: Config, seed: int,
     ``warmup_points`` ``(N, 3)`` float32 (a scan in the sensor frame)."""
     from mesh_mcl_ros.model import ObservationModel
 
-    model = ObservationModel.load(path, mesh_fingerprint=scene.building.mesh_map.fingerprint,
+    model = ObservationModel.load(path, mesh_fingerprint=scene.building.mesh_map.fingerprints,
                                   seed=seed, mesh_map=(scene.building.mesh_map
                                                        if cfg.heading.verify else None))
     trained = getattr(model, 'config', None)

@@ -519,7 +519,7 @@ def load_building(config: Config) -> Any:
     if not config.node.mesh_file:
         raise ConfigError('parameter node.mesh_file is empty; set it to the map mesh (PLY, OBJ, '
                           'IFC, ...) or a world name (hall, apartment, stairwell, site)')
-    return Building.from_mesh(load_building_mesh(config.node.mesh_file), config)
+    return Building.from_mesh(load_building_mesh(config.node.mesh_file, config.mesh), config)
 
 
 def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
@@ -546,7 +546,7 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
             raise ConfigError('parameter node.model_file is empty; set it to an exported '
                               'model file (mesh-mcl export)')
         source = ObservationModel.load(config.node.model_file,
-                                       mesh_fingerprint=building.mesh_map.fingerprint,
+                                       mesh_fingerprint=building.mesh_map.fingerprints,
                                        mesh_map=(building.mesh_map if config.heading.verify
                                                  else None))
         # the model file carries the preprocessing it was trained with; use it

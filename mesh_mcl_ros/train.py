@@ -252,7 +252,8 @@ class Trainer:
 
     def _load_checkpoint(self) -> None:
         state = read_checkpoint(self._checkpoint_path())
-        if state['mesh_fingerprint'] != self.scene.fingerprint:
+        if state['mesh_fingerprint'] not in (self.scene.fingerprint,
+                                             self.scene.legacy_fingerprint or None):
             raise ModelFileError(
                 f'{self._checkpoint_path()} was trained on mesh '
                 f'{state["mesh_fingerprint"][:16]}..., not on this one '

@@ -58,6 +58,11 @@ log = logging.getLogger(__name__)
 #: Largest height difference between neighbouring floor cells the robot steps over (m); stair
 #: risers of the worlds are 0.17 m.
 MAX_STEP_M = 0.25
+#: Neighbours two cells apart with no floor between them (within MAX_STEP_M of either) are
+#: joined too when nothing blocks the way: a person or a legged robot steps over a gap of up to
+#: two grid cells (a stair standing off the slab edge, the FZK-Haus's 0.1 m). Walls between
+#: rooms leave such gaps as well; the ray check at EDGE_CHECK_HEIGHTS_M removes those.
+GAP_OFFSETS = ((2, 0), (0, 2), (2, 2), (2, -2))
 #: Heights above the floor at which graph edges and smoothed paths are ray-checked (m).
 EDGE_CHECK_HEIGHTS_M = (0.5, 1.0)
 #: Edges whose ends differ less than this in height are level (m; floor heights carry float32
@@ -65,6 +70,11 @@ EDGE_CHECK_HEIGHTS_M = (0.5, 1.0)
 LEVEL_TOL_M = 1e-4
 #: Half-width of the robot (m): nodes closer than this to a wall or drop are not walkable.
 ROBOT_RADIUS_M = 0.3
+#: ... except on stairs (a node with an edge to a neighbour at another height, and the
+#: nodes within ROBOT_RADIUS_M of one: the landings), where the tread itself is enough:
+#: winding and spiral stairs (the FZK-Haus's) have treads narrower than 2 x ROBOT_RADIUS_M,
+#: and a legged robot or a person with a handheld scanner takes them.
+STAIR_RADIUS_M = 0.0
 #: Below this clearance an edge costs more, up to (1 + CLEARANCE_PENALTY) x its length.
 PREFERRED_CLEARANCE_M = 0.6
 CLEARANCE_PENALTY = 2.0
@@ -129,8 +139,9 @@ class NavGraph:
     """Walkable floor cells of a building and the edges between them.
 
     Attributes:
-        points: ``(M, 3)`` floor points (all of the building's), metres.
-        walkable: ``(M,)`` bool, at least ROBOT_RADIUS_M from walls and drops.
+        points: ``(M, 3)`` the building's walk floor (``Building.walk_points``), metres.
+        walkable: ``(M,)`` bool, at least ROBOT_RADIUS_M from walls and drops (on stairs:
+            STAIR_RADIUS_M).
         clearance_m: ``(M,)`` float64 free floor around each node (Chebyshev, capped at
             GOAL_CLEARANCE_M), metres.
         graph: ``(M, M)`` CSR matrix of edge lengths (weighted by clearance) between walkable
@@ -141,7 +152,8 @@ class NavGraph:
     """
 
     def __init__(self, building: Building) -> None:
-        pts = np.asarray(building.floor_points, dtype=np.float64)
+        pts = np.asarray(getattr(building, 'walk_points', building.floor_points),
+                         dtype=np.float64)
         self.points = pts
         self.mesh_map: MeshMap = building.mesh_map
         self.spacing = _grid_spacing(pts)
@@ -152,7 +164,21 @@ class NavGraph:
         adj = sparse.coo_matrix((np.ones(2 * len(i)), (np.r_[i, j], np.r_[j, i])),
                                 shape=(n, n)).tocsr()
         self.clearance_m = self._clearance(adj)
-        self.walkable = self.clearance_m >= ROBOT_RADIUS_M - 1e-9
+        # steps over a one-cell gap (a stair standing off the slab edge): extra edges, not
+        # neighbours for the erosion above
+        gi, gj = self._neighbour_pairs(pts, GAP_OFFSETS)
+        if len(gi):
+            clear = ~segments_blocked(self.mesh_map, pts[gi], pts[gj])
+            i, j = np.r_[i, gi[clear]], np.r_[j, gj[clear]]
+        stair = np.zeros(n, bool)
+        step = np.abs(pts[i, 2] - pts[j, 2]) > LEVEL_TOL_M
+        stair[i[step]] = True
+        stair[j[step]] = True
+        # the landings too: a stair that arrives next to a slab edge or a railing
+        for _ in range(int(np.ceil(ROBOT_RADIUS_M / self.spacing - 1e-9))):
+            stair = stair | (adj @ stair.astype(np.float64) > 0)
+        self.walkable = self.clearance_m >= np.where(stair, STAIR_RADIUS_M,
+                                                     ROBOT_RADIUS_M) - 1e-9
         both = self.walkable[i] & self.walkable[j]
         i, j = i[both], j[both]
         length = np.linalg.norm(pts[i] - pts[j], axis=1)
@@ -179,17 +205,19 @@ class NavGraph:
     def from_building(cls, building: Building) -> NavGraph:
         return cls(building)
 
-    def _neighbour_pairs(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """8-neighbours in (x, y) whose heights differ by at most MAX_STEP_M: columns are
-        hashed on the grid, neighbour columns found by binary search."""
+    def _neighbour_pairs(self, pts: np.ndarray, offsets=((1, 0), (0, 1), (1, 1), (1, -1))
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs of nodes ``offsets`` grid cells apart in (x, y) whose heights differ by at
+        most MAX_STEP_M (8-neighbours by default): columns are hashed on the grid, neighbour
+        columns found by binary search."""
         idx = np.round((pts[:, :2] - pts[:, :2].min(axis=0)) / self.spacing).astype(np.int64)
-        ny = int(idx[:, 1].max()) + 3
-        key = (idx[:, 0] + 1) * ny + idx[:, 1] + 1
+        ny = int(idx[:, 1].max()) + 5
+        key = (idx[:, 0] + 2) * ny + idx[:, 1] + 2
         order = np.lexsort((pts[:, 2], key))
         key_sorted = key[order]
         per_column = int(np.bincount(np.unique(key, return_inverse=True)[1]).max())
         out_i, out_j = [], []
-        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        for dx, dy in offsets:
             target = key + dx * ny + dy
             lo = np.searchsorted(key_sorted, target, side='left')
             hi = np.searchsorted(key_sorted, target, side='right')
@@ -198,8 +226,21 @@ class NavGraph:
                 a = np.flatnonzero(has)
                 b = order[lo[has] + m]
                 near = np.abs(pts[b, 2] - pts[a, 2]) <= MAX_STEP_M
-                out_i.append(a[near])
-                out_j.append(b[near])
+                a, b = a[near], b[near]
+                if max(abs(dx), abs(dy)) == 2:   # a gap pair: nothing to stand on between
+                    mid = key[a] + (dx // 2) * ny + dy // 2
+                    m_lo = np.searchsorted(key_sorted, mid, side='left')
+                    m_hi = np.searchsorted(key_sorted, mid, side='right')
+                    free = np.ones(len(a), bool)
+                    for q in range(per_column):
+                        inside = m_lo + q < m_hi
+                        c = order[np.minimum(m_lo + q, len(order) - 1)]
+                        close = inside & ((np.abs(pts[c, 2] - pts[a, 2]) <= MAX_STEP_M)
+                                          | (np.abs(pts[c, 2] - pts[b, 2]) <= MAX_STEP_M))
+                        free &= ~close
+                    a, b = a[free], b[free]
+                out_i.append(a)
+                out_j.append(b)
         return np.concatenate(out_i), np.concatenate(out_j)
 
     def _clearance(self, adj: sparse.csr_matrix) -> np.ndarray:

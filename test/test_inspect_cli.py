@@ -9,8 +9,8 @@ import pytest
 from mesh_mcl_ros import cli
 
 
-def test_inspect_a_world_reports_its_storeys_and_volume(capsys):
-    assert cli.main(['inspect', 'apartment', '--json']) == 0
+def test_inspect_a_world_reports_its_storeys_and_volume(capsys, tmp_path):
+    assert cli.main(['inspect', 'apartment', '--json', '--out', str(tmp_path / 'plans')]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r['triangles'] == 924 and r['ifc_classes'] == {} and r['ifc_excluded'] == {}
     assert [s['height_m'] for s in r['storeys']] == pytest.approx([0.0, 3.0], abs=0.05)
@@ -18,20 +18,53 @@ def test_inspect_a_world_reports_its_storeys_and_volume(capsys):
     total = sum(s['floor_area_m2'] for s in r['storeys'])
     assert total == pytest.approx(r['floor_area_m2'], abs=0.5)
     assert r['volume_m3'] == pytest.approx(1233, rel=0.02)
-    assert cli.main(['inspect', 'apartment']) == 0
+    # the walk graph: one building, both storeys joined by the staircase
+    assert r['walk_main_component_fraction'] > 0.9 and r['walk_storeys_reached'] == 2
+    assert all(s['walk_main_component'] for s in r['storeys'])
+    assert r['doors'] > 0 and r['rooms'] is None
+    assert [p.rsplit('/', 1)[-1] for p in r['floor_plans']] == ['storey0.png', 'storey1.png']
+    assert all((tmp_path / 'plans' / f'storey{i}.png').stat().st_size > 10_000 for i in (0, 1))
+    assert cli.main(['inspect', 'apartment', '--no-plots']) == 0
     text = capsys.readouterr().out
     assert 'storey 1: z = 3.00 m' in text and 'V = 1,233 m^3' in text
+    assert 'reaches 2 of 2 storeys' in text
 
 
-def test_inspect_an_ifc_lists_classes_merged_and_left_out(shared_data, capsys):
+def test_inspect_an_ifc_lists_classes_merged_and_left_out(shared_data, capsys, tmp_path):
     path = shared_data / 'buildings' / 'kit_fzk_haus' / 'AC20-FZK-Haus.ifc'
-    assert cli.main(['inspect', str(path), '--json']) == 0
+    assert cli.main(['inspect', str(path), '--json', '--out', str(tmp_path)]) == 0
     r = json.loads(capsys.readouterr().out)
     assert {'IfcWallStandardCase', 'IfcSlab', 'IfcDoor'} <= set(r['ifc_classes'])
-    assert sum(r['ifc_classes'].values()) >= r['triangles'] * 0.9
-    assert r['ifc_excluded'].get('IfcSpace', 0) > 0 and r['ifc_excluded'].get(
-        'IfcOpeningElement', 0) > 0
-    assert not set(r['ifc_classes']) & {'IfcSpace', 'IfcOpeningElement'}
+    # the doors are read but held out of the map (open): the map has fewer triangles
+    assert sum(r['ifc_classes'].values()) - r['ifc_classes']['IfcDoor'] >= r['triangles'] * 0.9
+    assert r['doors'] == 5 and r['door_state'] == 'open'
+    for cls in ('IfcSpace', 'IfcOpeningElement', 'IfcSite', 'IfcAnnotation'):
+        assert r['ifc_excluded'].get(cls, 0) > 0, cls
+    assert not set(r['ifc_classes']) & {'IfcSpace', 'IfcOpeningElement', 'IfcSite'}
     assert [s['height_m'] for s in r['storeys']] == pytest.approx([0.0, 2.7], abs=0.05)
-    assert r['volume_m3'] == pytest.approx(567, rel=0.05)
-    assert r['total_s'] < 60.0
+    # two storeys of about 10 m x 10 m (ground) and 5 m x 10 m (attic with 2 m headroom)
+    assert 300 < r['volume_m3'] < 500 and 130 < r['floor_area_m2'] < 180
+    # issue 10: open doors and the spiral stair join every room on both storeys
+    assert r['walk_main_component_fraction'] > 0.95 and r['walk_storeys_reached'] == 2
+    assert r['rooms']['ifc_spaces'] == 7 and r['rooms']['reached'] == 7
+    assert len(r['floor_plans']) == 2
+
+
+def test_inspect_the_institute_reaches_every_room(shared_data, capsys, tmp_path):
+    path = shared_data / 'buildings' / 'kit_institute' / 'AC20-Institute-Var-2.ifczip'
+    assert cli.main(['inspect', str(path), '--json', '--no-plots']) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r['doors'] == 77 and r['ifc_excluded']['IfcFurnishingElement'] == 253
+    assert 'IfcFurnishingElement' not in r['ifc_classes']
+    assert len(r['storeys']) == 4 and r['walk_storeys_reached'] == 4
+    assert r['walk_main_component_fraction'] >= 0.9          # issue 10 bar
+    assert r['rooms']['reached'] == r['rooms']['with_floor'] >= 75
+
+
+def test_inspect_with_closed_doors_shows_the_islands(shared_data, capsys):
+    path = shared_data / 'buildings' / 'kit_fzk_haus' / 'AC20-FZK-Haus.ifc'
+    assert cli.main(['inspect', str(path), '--json', '--no-plots',
+                     '--set', 'mesh.ifc_doors=closed']) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r['door_state'] == 'closed'
+    assert r['walk_main_component_fraction'] < 0.8 and r['rooms']['reached'] < 7

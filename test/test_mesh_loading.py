@@ -11,7 +11,7 @@ import trimesh
 
 from mesh_mcl_ros.errors import MeshLoadError
 from mesh_mcl_ros.mesh import load_mesh, MeshMap
-from mesh_mcl_ros.mesh.loading import _unzip_ifc
+from mesh_mcl_ros.mesh.ifc import _unzip_ifc
 
 FZK = 'buildings/kit_fzk_haus/AC20-FZK-Haus.ifc'
 
@@ -88,13 +88,36 @@ def test_fingerprint_and_bounds():
     a, b = MeshMap.from_trimesh(mesh), MeshMap.from_trimesh(mesh.copy())
     expected = hashlib.sha256(np.asarray(mesh.vertices, np.float64).tobytes()
                               + np.asarray(mesh.faces, np.int64).tobytes()).hexdigest()
-    assert a.fingerprint == b.fingerprint == expected
+    assert a.legacy_fingerprint == b.legacy_fingerprint == expected
+    assert a.fingerprint == b.fingerprint and a.matches(expected) and a.matches(a.fingerprint)
     moved = mesh.copy()
     moved.vertices[0, 0] += 1e-6
     assert MeshMap.from_trimesh(moved).fingerprint != a.fingerprint
     np.testing.assert_allclose(a.bounds, [[0, 0, 0], [2, 3, 4]])
     back = a.to_trimesh()
     np.testing.assert_array_equal(back.faces, mesh.faces)
+
+
+def test_fingerprint_ignores_vertex_face_and_corner_order_but_not_winding():
+    """Issue 10: the same surfaces in another order (an IFC's elements, a re-exported PLY)
+    are the same map; a flipped face is not (normals are part of it)."""
+    from mesh_mcl_ros.mesh.scene import mesh_fingerprint
+
+    mesh = box((0, 0, 0), (2, 3, 4))
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    reference = mesh_fingerprint(v, f)
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(len(v))               # vertices renumbered
+    f2 = np.argsort(perm)[f][rng.permutation(len(f))]   # faces shuffled
+    f2 = np.roll(f2, 1, axis=1)                  # each face starts at another corner
+    assert mesh_fingerprint(v[perm], f2) == reference
+    unwelded = v[f].reshape(-1, 3)               # every face with its own three vertices
+    assert mesh_fingerprint(unwelded, np.arange(len(unwelded)).reshape(-1, 3)) == reference
+    flipped = f.copy()
+    flipped[0] = flipped[0, ::-1]
+    assert mesh_fingerprint(v, flipped) != reference
+    assert MeshMap(v[perm], f2).fingerprint == MeshMap(v, f).fingerprint
+    assert MeshMap(v[perm], f2).legacy_fingerprint != MeshMap(v, f).legacy_fingerprint
 
 
 def test_cast_distances_and_misses():

@@ -73,7 +73,7 @@ def _load_model(name: str, model_path: str | Path | None, building,
                           '(made by "mesh-mcl train")')
     from mesh_mcl_ros.model import ObservationModel   # torch: imported only when needed
 
-    fingerprint = building.mesh_map.fingerprint if building is not None else None
+    fingerprint = building.mesh_map.fingerprints if building is not None else None
     # heading candidates are checked against the map unless the run's heading.verify is off
     mesh_map = building.mesh_map if building is not None and verify else None
     model = ObservationModel.load(model_path, mesh_fingerprint=fingerprint, mesh_map=mesh_map)

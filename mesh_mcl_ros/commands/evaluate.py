@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     files = assign_models(args.model, args.model_conf, args.diffusion)
     log.info('models: %s', files)
 
-    map_mesh = build_world(args.world) if args.world else load_building_mesh(args.mesh)
+    map_mesh = build_world(args.world) if args.world else load_building_mesh(args.mesh, cfg.mesh)
     map_building = Building.from_mesh(map_mesh, cfg)
     # models first: a file made for another mesh is refused before any simulation
     sources, missing = build_sources(files, map_building, cfg, seed, progress)

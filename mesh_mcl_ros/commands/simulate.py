@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         from mesh_mcl_ros.worlds import load_building_mesh
         mesh, source = load_building_mesh(args.world), f'world:{args.world}'
     else:
-        mesh, source = load_mesh(args.mesh), str(args.mesh)
+        mesh, source = load_mesh(args.mesh, cfg.mesh), str(args.mesh)
     t0 = time.perf_counter()
     building = Building.from_mesh(mesh, cfg)
     floors_s = time.perf_counter() - t0

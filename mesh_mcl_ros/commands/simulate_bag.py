@@ -187,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
     if args.duration <= 0 or args.cloud_rate <= 0 or args.odom_rate < args.cloud_rate:
         raise InputError('need --duration > 0 and --odom-rate >= --cloud-rate > 0')
     rng = np.random.default_rng(args.seed)
-    map_mesh = load_building_mesh(args.world) if args.world else load_mesh(Path(args.mesh))
+    map_mesh = load_building_mesh(args.world) if args.world else \
+        load_mesh(Path(args.mesh), cfg.mesh)
     building = Building.from_mesh(map_mesh, cfg)
     world_map = building.mesh_map if args.as_built == 'none' else \
         MeshMap.from_trimesh(as_built(map_mesh, args.as_built, args.seed))

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.set('train.epochs', args.epochs)
     if args.steps_per_epoch is not None:
         cfg.set('train.steps_per_epoch', args.steps_per_epoch)
-    mesh = load_building_mesh(args.mesh)
+    mesh = load_building_mesh(args.mesh, cfg.mesh)
     result = Trainer(cfg, args.out, BuildingSource(mesh, cfg), resume=args.resume).run()
     if result.model_path is not None:
         log.info('model written to %s', result.model_path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 import trimesh
 
 from mesh_mcl_ros.config import Config, FloorConfig
+from mesh_mcl_ros.errors import NoFloorError
 from mesh_mcl_ros.mesh.floors import find_floors
 from mesh_mcl_ros.mesh.loading import load_mesh
 from mesh_mcl_ros.mesh.poses import PoseSampler
@@ -27,16 +29,21 @@ class Building:
         clearance: ``(M,)`` float64 free height above each floor point, metres.
         volume_m3: V, metres^3 (uniform fallback likelihood 1/V).
         sampler: draws sensor poses ``(n, 7)``.
+        walk_points: ``(W, 3)`` the floor a walk may use: the floor points plus those with
+            ``floors.walk_min_clearance_m`` to ``min_clearance_m`` of headroom (stair steps
+            under a slab edge); walks are planned on these (``trajectories.NavGraph``).
     """
 
     def __init__(self, mesh_map: MeshMap, floor_points: np.ndarray, clearance: np.ndarray,
-                 volume_m3: float, sampler: PoseSampler, floor_cfg: FloorConfig) -> None:
+                 volume_m3: float, sampler: PoseSampler, floor_cfg: FloorConfig,
+                 walk_points: np.ndarray | None = None) -> None:
         self.mesh_map = mesh_map
         self.floor_points = floor_points
         self.clearance = clearance
         self.volume_m3 = volume_m3
         self.sampler = sampler
         self._floor_cfg = floor_cfg
+        self.walk_points = floor_points if walk_points is None else walk_points
 
     @classmethod
     def from_mesh(cls, mesh: trimesh.Trimesh, cfg: Config) -> Building:
@@ -46,18 +53,29 @@ class Building:
             MeshLoadError: for an empty / millimetre mesh; NoFloorError when no floor exists.
         """
         mesh_map = MeshMap.from_trimesh(mesh)
-        points, clearance = find_floors(mesh_map, cfg.floors)
+        fc = cfg.floors
+        low = min(fc.walk_min_clearance_m, fc.min_clearance_m)
+        # one pass with the lower bound: every vertical line is judged on its own, so the
+        # floor points are exactly those of the paper's bound, the rest only walk floor
+        walk, walk_clear = find_floors(mesh_map, dataclasses.replace(fc, min_clearance_m=low))
+        keep = walk_clear >= fc.min_clearance_m
+        if not keep.any():
+            raise NoFloorError(
+                f'no standable floor with {fc.min_clearance_m}-{fc.max_clearance_m} m of free '
+                f'space above it (only {len(walk)} points with {low} m or more); check the '
+                'mesh is in metres with z up and has ceilings')
+        points, clearance = walk[keep], walk_clear[keep]
         volume = navigable_volume(mesh_map, points, cfg.volume, clearance=clearance,
                                   grid_spacing_m=cfg.floors.grid_spacing_m)
         sampler = PoseSampler(points, cfg.poses, clearance=clearance)
         log.info('building %s: %d floor points, V = %.0f m^3', mesh_map.fingerprint[:12],
                  len(points), volume)
-        return cls(mesh_map, points, clearance, volume, sampler, cfg.floors)
+        return cls(mesh_map, points, clearance, volume, sampler, cfg.floors, walk_points=walk)
 
     @classmethod
     def from_file(cls, path: str | Path, cfg: Config) -> Building:
         """:func:`load_mesh` then :meth:`from_mesh`."""
-        return cls.from_mesh(load_mesh(path), cfg)
+        return cls.from_mesh(load_mesh(path, cfg.mesh), cfg)
 
     def floor_heights(self) -> np.ndarray:
         """z of the distinct storeys, ascending, metres.

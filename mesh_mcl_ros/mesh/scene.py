@@ -23,8 +23,12 @@ class MeshMap:
     Attributes:
         vertices: ``(V, 3)`` float64, metres, map frame.
         faces: ``(F, 3)`` int64 vertex indices.
-        fingerprint: sha256 hex of ``vertices`` (float64, C order) + ``faces`` (int64) bytes;
-            exported models store it and refuse another mesh.
+        fingerprint: sha256 hex of the mesh's triangles, independent of vertex, face and
+            element order (:func:`mesh_fingerprint`); exported models store it and refuse
+            another mesh.
+        legacy_fingerprint: sha256 of the ``vertices`` (float64) + ``faces`` (int64) bytes in
+            stored order, the fingerprint of models exported before the order-independent
+            one (:meth:`matches` accepts both).
         bounds: ``(2, 3)`` float64, ``[min, max]`` corner, metres.
         face_normals: ``(F, 3)`` float64 unit normals (right-hand winding).
     """
@@ -34,10 +38,11 @@ class MeshMap:
         self.faces = np.ascontiguousarray(faces, dtype=np.int64)
         if self.vertices.ndim != 2 or self.vertices.shape[1] != 3 or len(self.faces) == 0:
             raise InputError('a MeshMap needs vertices (V, 3) and at least one face (F, 3)')
+        self.fingerprint = mesh_fingerprint(self.vertices, self.faces)
         digest = hashlib.sha256()
         digest.update(self.vertices.tobytes())
         digest.update(self.faces.tobytes())
-        self.fingerprint = digest.hexdigest()
+        self.legacy_fingerprint = digest.hexdigest()
         self.bounds = np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
         self.offset = np.round(self.bounds.mean(axis=0))
         tri = self.vertices[self.faces]
@@ -45,6 +50,15 @@ class MeshMap:
         norm = np.linalg.norm(normals, axis=1, keepdims=True)
         self.face_normals = np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
         self._build_scene()
+
+    @property
+    def fingerprints(self) -> tuple[str, str]:
+        """The fingerprints a stored model or checkpoint may carry for this mesh."""
+        return self.fingerprint, self.legacy_fingerprint
+
+    def matches(self, fingerprint: str) -> bool:
+        """Whether ``fingerprint`` (stored in a model or checkpoint) names this mesh."""
+        return fingerprint in (self.fingerprint, self.legacy_fingerprint)
 
     def _build_scene(self) -> None:
         self._scene = o3d.t.geometry.RaycastingScene()
@@ -157,3 +171,27 @@ class MeshMap:
         face_ids = out['primitive_ids'].numpy().astype(np.int64)
         order = np.lexsort((t_hit, ray_ids))
         return ray_ids[order], t_hit[order], face_ids[order]
+
+
+def mesh_fingerprint(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """sha256 hex of a triangle mesh that depends on its geometry only.
+
+    Each triangle is written as its three corners (float64 metres), rotated cyclically to start
+    at its lexicographically smallest corner (the winding, i.e. the normal, is kept), and the
+    triangles are sorted: the same surfaces give the same fingerprint whatever the order of
+    vertices, faces or IFC elements in the file, and whether or not duplicate vertices were
+    merged. Flipping a triangle changes it (normals are part of the map).
+    """
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)] + 0.0
+    # index of the smallest corner of each triangle (lexicographic on x, y, z)
+    c0, c1, c2 = tri[:, 0], tri[:, 1], tri[:, 2]
+
+    def less(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return (a[:, 0] < b[:, 0]) | ((a[:, 0] == b[:, 0]) & (
+            (a[:, 1] < b[:, 1]) | ((a[:, 1] == b[:, 1]) & (a[:, 2] < b[:, 2]))))
+
+    first = np.where(less(c0, c1), np.where(less(c0, c2), 0, 2), np.where(less(c1, c2), 1, 2))
+    order = (first[:, None] + np.arange(3)[None, :]) % 3
+    canon = np.take_along_axis(tri, order[:, :, None], axis=1).reshape(-1, 9)
+    canon = canon[np.lexsort(canon.T[::-1])]
+    return hashlib.sha256(np.ascontiguousarray(canon).tobytes()).hexdigest()

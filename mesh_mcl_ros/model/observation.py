@@ -102,8 +102,10 @@ class ObservationModel:
 
         Args:
             path: the ``.pt`` file.
-            mesh_fingerprint: the fingerprint of the mesh in use (``MeshMap.fingerprint``);
-                when given, a model trained on another mesh is refused.
+            mesh_fingerprint: the fingerprint of the mesh in use (``MeshMap.fingerprint``), or
+                the fingerprints it accepts (``MeshMap.fingerprints``: also the legacy
+                order-dependent one of older models); when given, a model trained on another
+                mesh is refused.
             precision, device, seed, threads: see the class.
             warmup: run :meth:`warm_up` so that the first real call is fast.
             mesh_map: the map (``mesh.MeshMap``) the heading candidates are verified against
@@ -117,11 +119,19 @@ class ObservationModel:
         trained = meta.get('mesh_fingerprint', '')
         if mesh_map is not None and mesh_fingerprint is None:
             mesh_fingerprint = mesh_map.fingerprint
-        if mesh_fingerprint is not None and trained != mesh_fingerprint:
+        if mesh_map is not None and mesh_fingerprint == mesh_map.fingerprint:
+            mesh_fingerprint = mesh_map.fingerprints
+        accepted = {mesh_fingerprint} if isinstance(mesh_fingerprint, str) else \
+            set(mesh_fingerprint or ())
+        if mesh_fingerprint is not None and trained not in accepted:
+            mesh_fingerprint = sorted(accepted)[0] if not isinstance(mesh_fingerprint, str) \
+                else mesh_fingerprint
             raise ModelFileError(
                 f'{path} was trained for mesh {trained[:16]}..., but the mesh in use is '
                 f'{mesh_fingerprint[:16]}...; train a model on this mesh ("mesh-mcl train '
-                '--mesh ...") or load the mesh the model was trained on')
+                '--mesh ...") or load the mesh the model was trained on (for an IFC file also '
+                'with the mesh.* settings of its training: ifc_exclude, ifc_doors, '
+                'ifc_orient)')
         model = cls(module, meta, precision=precision, device=device, seed=seed,
                     threads=threads, mesh_map=mesh_map)
         if warmup:

@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
+from mesh_mcl_ros.config import MeshConfig
 from mesh_mcl_ros.mesh import load_mesh
 from mesh_mcl_ros.worlds.asbuilt import as_built, LEVELS
 from mesh_mcl_ros.worlds.layouts import build_apartment, build_hall, build_site, build_stairwell
@@ -78,16 +79,16 @@ def build_world(name: str, seed: int = 0) -> trimesh.Trimesh:
     return mesh
 
 
-def load_building_mesh(spec: str) -> trimesh.Trimesh:
+def load_building_mesh(spec: str, cfg: MeshConfig | None = None) -> trimesh.Trimesh:
     """A world name -> :func:`build_world` (seed 0); anything else is a mesh / IFC file path
-    read with :func:`mesh_mcl_ros.mesh.load_mesh`.
+    read with :func:`mesh_mcl_ros.mesh.load_mesh` (``cfg``: its IFC options).
 
     Raises:
         MeshLoadError: when ``spec`` is neither a world name nor a readable mesh file.
     """
     if spec in WORLDS:
         return build_world(spec)
-    return load_mesh(Path(spec))
+    return load_mesh(Path(spec), cfg)
 
 
 __all__ = ['LAYOUT_KEY', 'LEVELS', 'PARTS_KEY', 'WORLDS', 'WorldError', 'WorldSpec',

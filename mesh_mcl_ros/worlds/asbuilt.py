@@ -6,7 +6,8 @@
   deck, people-sized cylinders;
 * partitions: some of the world's light partition walls removed, free-standing panels added;
 * doors: each door of the world is left open (no leaf, or a leaf swung against the wall) or
-  closed (a thin panel in the gap).
+  closed (a thin panel in the gap); an IFC model's door leaves (held out of the map, see
+  ``mesh.ifc``) are put back closed with the same probability, the others stay open.
 
 Removing partitions and changing doors needs the layout that :func:`build_world` stores in
 ``mesh.metadata``; any other mesh (a file) gets clutter and added partitions only. Placement
@@ -29,6 +30,7 @@ import trimesh
 
 from mesh_mcl_ros.config import FloorConfig
 from mesh_mcl_ros.mesh import find_floors, MeshMap, storey_heights
+from mesh_mcl_ros.mesh.ifc import DOOR_LEAVES_KEY, SPACES_KEY
 from mesh_mcl_ros.worlds.elements import DOOR_HEIGHT_M
 from mesh_mcl_ros.worlds.primitives import (
     box_mesh_arrays, LAYOUT_KEY, PARTS_KEY, WorldError)
@@ -123,6 +125,14 @@ def as_built(mesh: trimesh.Trimesh, level: str, seed: int) -> trimesh.Trimesh:
         if not d.get('critical') and rng.random() < spec.close_prob:
             added.append(('door_closed', *_closed_leaf(d, layout)))
             closed.append(i)
+    # IFC door leaves held out of the map (mesh.ifc: doors open) go back in closed
+    leaves = list(mesh.metadata.get(DOOR_LEAVES_KEY, []))
+    closed_leaves = []
+    for k, leaf in enumerate(leaves):
+        if rng.random() < spec.close_prob:
+            added.append(('door_closed', np.asarray(leaf['vertices'], float),
+                          np.asarray(leaf['faces'], np.int64)))
+            closed_leaves.append(k)
     floor = _FloorRaster(base, layout)
     for i, d in enumerate(doors):
         if i not in closed and rng.random() < spec.leaf_prob:
@@ -148,12 +158,15 @@ def as_built(mesh: trimesh.Trimesh, level: str, seed: int) -> trimesh.Trimesh:
     out = _assemble(base, kept_parts, added)
     layout['doors'] = doors
     layout['as_built'] = {'level': level, 'seed': int(seed), 'removed_parts': sorted(removed),
-                          'closed_doors': closed, 'added_partitions': n_panels,
+                          'closed_doors': closed, 'closed_ifc_doors': closed_leaves,
+                          'added_partitions': n_panels,
                           'clutter_items': placed, 'clutter_requested': n_clutter}
     out.metadata[LAYOUT_KEY] = layout
+    if SPACES_KEY in mesh.metadata:
+        out.metadata[SPACES_KEY] = mesh.metadata[SPACES_KEY]
     log.info('as-built %s: removed %d partitions, closed %d of %d doors, added %d panels, '
-             '%d/%d clutter items', level, len(removed), len(closed), len(doors), n_panels,
-             placed, n_clutter)
+             '%d/%d clutter items', level, len(removed), len(closed) + len(closed_leaves),
+             len(doors) + len(leaves), n_panels, placed, n_clutter)
     return out
 
 
