@@ -86,6 +86,10 @@ class MeshConfig:
     #: as-built variants and the training copies, which close some); "closed": the leaves are
     #: in the map as the file has them (IFC exports draw every door closed).
     ifc_doors: str = 'open'
+    #: Classes of the window layer, and whether it is "in_map" (frames and glazing, what a
+    #: scan of a facade shows) or "left_out" (for scanners that see through glass).
+    ifc_window_classes: list[str] = field(default_factory=lambda: ['IfcWindow'])
+    ifc_windows: str = 'in_map'
     #: Turn every element's solid outward before merging (IFC exports may carry inverted
     #: elements; the floor rule with floors.check_normals reads face normals).
     ifc_orient: bool = True

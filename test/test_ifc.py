@@ -266,3 +266,16 @@ def test_unknown_door_state_is_refused(tmp_path):
 
     with pytest.raises(ConfigError, match='ifc_doors'):
         ifc.load_ifc(tmp_path / 'x.ifc', MeshConfig(ifc_doors='ajar'))
+    with pytest.raises(ConfigError, match='ifc_windows'):
+        ifc.load_ifc(tmp_path / 'x.ifc', MeshConfig(ifc_windows='tinted'))
+
+
+def test_window_layer_can_be_left_out(shared_data):
+    from mesh_mcl_ros.config import MeshConfig
+    from mesh_mcl_ros.mesh import load_mesh
+
+    full = load_mesh(shared_data / FZK)
+    glassless = load_mesh(shared_data / FZK, MeshConfig(ifc_windows='left_out'))
+    windows = full.metadata['ifc_classes']['IfcWindow']
+    assert windows > 1000
+    assert len(glassless.faces) == len(full.faces) - windows

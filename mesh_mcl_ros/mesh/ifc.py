@@ -17,9 +17,10 @@ it into what the rest of the pipeline expects of a map:
    With ``mesh.ifc_doors = open`` (default) the map has door openings and the leaves travel in
    ``mesh.metadata[DOOR_LEAVES_KEY]``, so that walks plan through doors and ``worlds.as_built``
    (evaluation) and the training copies of the map can close some; ``closed`` merges them into
-   the map as the file has them. Room volumes (``IfcSpace``) are never map geometry, but their
-   solids travel in ``mesh.metadata[SPACES_KEY]`` to count the rooms a walk reaches
-   (``mesh-mcl inspect``).
+   the map as the file has them. Windows (``mesh.ifc_window_classes``) are in the map unless
+   ``mesh.ifc_windows = left_out`` (scanners that see through glass). Room volumes
+   (``IfcSpace``) are never map geometry, but their solids travel in
+   ``mesh.metadata[SPACES_KEY]`` to count the rooms a walk reaches (``mesh-mcl inspect``).
 """
 
 from __future__ import annotations
@@ -51,8 +52,9 @@ DOOR_LEAVES_KEY = 'mesh_mcl_ifc_doors'
 SPACES_KEY = 'mesh_mcl_ifc_spaces'
 #: Number of door elements in the file (open or closed).
 DOOR_COUNT_KEY = 'ifc_doors'
-#: ``mesh.ifc_doors`` values.
+#: ``mesh.ifc_doors`` and ``mesh.ifc_windows`` values.
 DOOR_STATES = ('open', 'closed')
+WINDOW_STATES = ('in_map', 'left_out')
 #: Ray-parity orientation of an open body: rays from this many of its largest faces vote.
 PARITY_RAYS = 32
 #: Rays start this far off the face along its normal (m), clear of the face itself.
@@ -82,6 +84,9 @@ def load_ifc(path: Path, cfg: MeshConfig | None = None) -> trimesh.Trimesh:
     if cfg.ifc_doors not in DOOR_STATES:
         raise ConfigError(f'mesh.ifc_doors must be one of {", ".join(DOOR_STATES)}, '
                           f'not "{cfg.ifc_doors}"')
+    if cfg.ifc_windows not in WINDOW_STATES:
+        raise ConfigError(f'mesh.ifc_windows must be one of {", ".join(WINDOW_STATES)}, '
+                          f'not "{cfg.ifc_windows}"')
     elements, excluded, spaces = read_ifc(path, cfg.ifc_exclude)
     return build_map_mesh(elements, excluded, spaces, cfg, path.name)
 
@@ -99,6 +104,9 @@ def build_map_mesh(elements: list[IfcElement], excluded: dict[str, int],
     doors = [e for e in elements if e.ifc_class in door_classes]
     merged = elements if cfg.ifc_doors == 'closed' else \
         [e for e in elements if e.ifc_class not in door_classes]
+    if cfg.ifc_windows == 'left_out':
+        windows = set(cfg.ifc_window_classes)
+        merged = [e for e in merged if e.ifc_class not in windows]
     if not merged:
         raise MeshLoadError(
             f'{name}: the IFC model has no element geometry besides the classes left out '
