@@ -1,0 +1,240 @@
+"""The project's results page: our evaluations next to the paper's Tables I and II.
+
+``python -m mesh_mcl_ros.evaluation.results_page --run hall=DIR --run apartment=DIR ...
+--out docs/results/README.md`` reads each ``DIR/results.json`` (``mesh-mcl evaluate --out``)
+and, when given, the training logs (``--train NAME=train_log.csv``: minutes per model), and
+writes one Markdown page: per world, the paper's rows of the matching dataset (Hilti <-> hall,
+Apartment <-> apartment, Stairwell <-> stairwell, Aesch <-> site) above ours, the command that
+regenerates ours, and the figures the evaluation wrote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+import sys
+
+#: The paper's dataset for each benchmark world (``worlds.WORLDS``).
+PAPER_DATASET = {'hall': 'Hilti', 'apartment': 'Apartment', 'stairwell': 'Stairwell',
+                 'site': 'Aesch'}
+#: Model rows in the order of the paper's tables.
+METHOD_ORDER = ('random', 'scancontext', 'diffusion', 'decoder', 'decoder_conf')
+METHOD_NAMES = {'random': 'Random', 'scancontext': 'ScanContext++', 'diffusion': 'Diffusion',
+                'decoder': 'Transformer Decoder',
+                'decoder_conf': 'Transformer Decoder w/ Confidence Pred.'}
+#: Paper Table I (place recognition): Recall@4, @2, @1, @0.5 m, mean error (m).
+PAPER_TABLE1 = {
+    'Hilti': {'random': (0.13, 0.03, 0.00, 0.00, 9.19),
+              'scancontext': (0.39, 0.24, 0.12, 0.02, 7.49),
+              'diffusion': (0.70, 0.49, 0.23, 0.05, 4.15),
+              'decoder': (0.58, 0.43, 0.25, 0.07, 5.00),
+              'decoder_conf': (0.68, 0.60, 0.47, 0.20, 4.53)},
+    'Apartment': {'random': (0.22, 0.06, 0.01, 0.00, 6.68),
+                  'scancontext': (0.24, 0.10, 0.07, 0.02, 6.33),
+                  'diffusion': (0.93, 0.74, 0.50, 0.18, 1.73),
+                  'decoder': (0.89, 0.72, 0.60, 0.39, 1.76),
+                  'decoder_conf': (0.91, 0.79, 0.71, 0.50, 1.53)},
+    'Stairwell': {'random': (0.15, 0.04, 0.01, 0.00, 7.33),
+                  'scancontext': (0.52, 0.39, 0.29, 0.14, 4.15),
+                  'diffusion': (0.64, 0.55, 0.38, 0.17, 3.18),
+                  'decoder': (0.72, 0.60, 0.52, 0.34, 2.66),
+                  'decoder_conf': (0.81, 0.63, 0.57, 0.42, 2.07)},
+    'Aesch': {'random': (0.02, 0.01, 0.00, 0.00, 15.53),
+              'scancontext': (0.08, 0.03, 0.01, 0.00, 13.33),
+              'diffusion': (0.51, 0.27, 0.10, 0.02, 6.10),
+              'decoder': (0.55, 0.33, 0.15, 0.03, 6.48),
+              'decoder_conf': (0.53, 0.37, 0.19, 0.05, 6.60)},
+}
+#: Paper Table II (MCL): (Continuous, Reinit) pairs of Recall@4, @2, @1, @0.5 m, error (m).
+PAPER_TABLE2 = {
+    'Hilti': {'scancontext': ((0.57, 0.69), (0.29, 0.54), (0.29, 0.38), (0.00, 0.15),
+                              (5.56, 5.92)),
+              'diffusion': ((0.88, 0.78), (0.75, 0.33), (0.43, 0.22), (0.18, 0.11), (2.46, 3.02)),
+              'decoder': ((0.93, 0.89), (0.92, 0.67), (0.49, 0.44), (0.13, 0.11), (1.54, 2.57)),
+              'decoder_conf': ((0.99, 0.89), (0.99, 0.89), (0.91, 0.89), (0.56, 0.56),
+                               (0.64, 1.48))},
+    'Apartment': {'scancontext': ((0.80, 0.52), (0.30, 0.24), (0.00, 0.00), (0.00, 0.00),
+                                  (3.29, 4.07)),
+                  'diffusion': ((0.95, 0.93), (0.86, 0.76), (0.69, 0.69), (0.34, 0.28),
+                                (1.31, 1.20)),
+                  'decoder': ((0.96, 0.93), (0.85, 0.79), (0.81, 0.72), (0.57, 0.52),
+                              (0.96, 1.31)),
+                  'decoder_conf': ((0.99, 1.00), (0.91, 0.90), (0.86, 0.85), (0.78, 0.75),
+                                   (0.57, 0.90))},
+    'Stairwell': {'scancontext': ((0.63, 0.30), (0.13, 0.04), (0.13, 0.04), (0.00, 0.00),
+                                  (3.97, 4.63)),
+                  'diffusion': ((0.70, 0.65), (0.62, 0.61), (0.51, 0.52), (0.20, 0.17),
+                                (2.62, 2.82)),
+                  'decoder': ((0.85, 0.78), (0.67, 0.60), (0.61, 0.57), (0.40, 0.39),
+                              (1.78, 2.07)),
+                  'decoder_conf': ((0.93, 0.74), (0.83, 0.65), (0.73, 0.61), (0.48, 0.52),
+                                   (1.25, 1.62))},
+    'Aesch': {'scancontext': ((0.04, 0.03), (0.00, 0.00), (0.00, 0.00), (0.00, 0.00),
+                              (9.04, 10.13)),
+              'diffusion': ((0.58, 0.49), (0.34, 0.32), (0.14, 0.15), (0.03, 0.03),
+                            (5.66, 6.57)),
+              'decoder': ((0.68, 0.66), (0.53, 0.46), (0.33, 0.24), (0.13, 0.07),
+                          (4.00, 5.76)),
+              'decoder_conf': ((0.70, 0.62), (0.53, 0.47), (0.42, 0.32), (0.14, 0.15),
+                               (4.44, 5.96))},
+}
+RADII = ('4', '2', '1', '0.5')
+
+
+def _f(x) -> str:
+    return '–' if x is None else f'{x:.2f}'
+
+
+def table1(name: str, results: dict) -> list[str]:
+    """Markdown rows of Table I for one world: the paper's dataset, then ours."""
+    dataset = PAPER_DATASET.get(name)
+    head = ['| | Model | R@4 m | R@2 m | R@1 m | R@0.5 m | R@0.25 m | Error [m] |',
+            '|---|---|---:|---:|---:|---:|---:|---:|']
+    rows = []
+    for m in METHOD_ORDER:
+        if dataset and m in PAPER_TABLE1.get(dataset, {}):
+            p = PAPER_TABLE1[dataset][m]
+            rows.append(f'| paper ({dataset}) | {METHOD_NAMES[m]} | '
+                        + ' | '.join(_f(v) for v in p[:4]) + f' | – | {_f(p[4])} |')
+    for m in METHOD_ORDER:
+        r = results['place_recognition'].get(m)
+        if r is not None:
+            rows.append(f'| **ours ({name})** | {METHOD_NAMES[m]} | '
+                        + ' | '.join(_f(r.get(f'recall@{k}')) for k in RADII + ('0.25',))
+                        + f' | {_f(r.get("mean_error_m"))} |')
+    return head + rows
+
+
+def table2(name: str, results: dict) -> list[str]:
+    """Markdown rows of Table II for one world (Continuous / Reinit), the paper's first; our
+    map-mode rows (``+map``) after the paper's methods."""
+    dataset = PAPER_DATASET.get(name)
+    head = ['| | Model | R@4 m C / R | R@2 m C / R | R@1 m C / R | R@0.5 m C / R | '
+            'R@0.25 m C / R | Error [m] C / R | Yaw median [deg] C / R |',
+            '|---|---|---:|---:|---:|---:|---:|---:|---:|']
+    rows = []
+    for m in METHOD_ORDER:
+        if dataset and m in PAPER_TABLE2.get(dataset, {}):
+            p = PAPER_TABLE2[dataset][m]
+            rows.append(f'| paper ({dataset}) | {METHOD_NAMES[m]} | '
+                        + ' | '.join(f'{_f(c)} / {_f(r)}' for c, r in p[:4])
+                        + f' | – | {_f(p[4][0])} / {_f(p[4][1])} | – |')
+    cont, reinit = results['mcl']['continuous'], results['mcl']['reinit']
+    methods = [m for m in METHOD_ORDER if m in cont] + \
+        [f'{m}+map' for m in METHOD_ORDER if f'{m}+map' in cont]
+    for m in methods:
+        c, r = cont[m], reinit.get(m, {})
+        label = METHOD_NAMES[m.split('+')[0]] + (' + map likelihood + registration'
+                                                 if m.endswith('+map') else '')
+        cells = [f'{_f(c.get(f"recall@{k}"))} / {_f(r.get(f"recall@{k}"))}'
+                 for k in RADII + ('0.25',)]
+        cells.append(f'{_f(c.get("mean_error_m"))} / {_f(r.get("mean_error_m"))}')
+        cells.append(f'{_f(c.get("median_yaw_error_deg"))} / '
+                     f'{_f(r.get("median_yaw_error_deg"))}')
+        rows.append(f'| **ours ({name})** | {label} | ' + ' | '.join(cells) + ' |')
+    return head + rows
+
+
+def training_minutes(log_csv: Path) -> float:
+    """Wall-clock minutes of a training run (sum of its ``train_log.csv`` seconds)."""
+    with open(log_csv, newline='') as fh:
+        return sum(float(row['seconds']) for row in csv.DictReader(fh)) / 60.0
+
+
+def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str]) -> str:
+    """The whole Markdown page (see the module docstring)."""
+    out = ["# Results: the paper's Tables I and II on our worlds and a real IFC building", '',
+           'Generated by `python -m mesh_mcl_ros.evaluation.results_page` from the '
+           '`results.json` of each evaluation (commands below). Paper rows are copied from its '
+           'Tables I and II for the matching real dataset; ours are simulated (see '
+           '"What these numbers do and do not show" at the end). C / R: Continuous / Reinit.',
+           '']
+    if trains:
+        out += ['## Training time per model (2 CPU cores)', '', '| model | minutes |',
+                '|---|---:|']
+        out += [f'| {k} | {training_minutes(v):.0f} |' for k, v in trains.items()]
+        out.append('')
+    for name, d in runs.items():
+        results = json.loads((Path(d) / 'results.json').read_text())
+        meta = results['meta']
+        world = meta.get('world') or name
+        out += [f'## {name}' + (f' (paper: {PAPER_DATASET[world]})'
+                                if world in PAPER_DATASET else ''), '',
+                f'{meta["num_trajectories"]} walks, {_total(meta["steps_per_trajectory"])} '
+                'steps at '
+                f'{meta["rate_hz"]} Hz in the as-built variant `{meta["as_built"]}`, seed '
+                f'{meta["seed"]}, {meta["elapsed_s"] / 60:.1f} min. Regenerate:', '',
+                '```bash', meta['command'], '```', '', '### Table I: place recognition', '']
+        out += table1(world, results)
+        out += ['', '### Table II: Monte Carlo localization', '']
+        out += table2(world, results)
+        rec = results.get('recovery', {})
+        if rec:
+            out += ['', 'Recovery from mode collapse (recovered fraction, with / without '
+                    'injection): ' + ', '.join(
+                        f'{METHOD_NAMES.get(m, m)} {v["with_injection"]["recovered_fraction"]:.2f}'
+                        f' / {v["without_injection"]["recovered_fraction"]:.2f}'
+                        for m, v in rec.items())]
+        if name in links:
+            out += ['', links[name]]
+        out.append('')
+    out += ['## What these numbers do and do not show', '', LIMITATIONS]
+    return '\n'.join(out) + '\n'
+
+
+def _total(steps) -> int:
+    return int(sum(steps)) if isinstance(steps, (list, tuple)) else int(steps)
+
+
+#: The closing section of the page.
+LIMITATIONS = '''\
+- Our worlds are procedural stand-ins sized like the paper's datasets (volume within a few
+  per cent), not the datasets: exact CAD-like boxes instead of laser-scanned meshes, no glass,
+  no furniture from the real sites. The FZK-Haus is a real architect's IFC model, but the
+  scans are still simulated in it.
+- The query scans are simulated too, with a deliberate gap to training (more range and
+  direction noise, more dropout, another azimuth resolution, a raised sensor) and an as-built
+  variant of the building (clutter, removed and added partitions, closed doors). A real
+  Hesai/Ouster in a real building differs in ways this does not model (intensity, multipath,
+  glass, moving people, motion blur beyond the simulated de-skew).
+- Odometry is the paper's: ground-truth increments plus Gaussian noise.
+- Training is the CPU recipe (an hour on 2 cores, heading-canonical network, cached scans),
+  not the paper's 10-30 GPU-hours; the paper's rows come from its recipe on real data.
+- One seed (1) is reported; the filter's map-mode settings were chosen on seed 2.'''
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--run', action='append', default=[], metavar='NAME=DIR',
+                   help='an evaluation output folder (holds results.json)')
+    p.add_argument('--train', action='append', default=[], metavar='NAME=CSV',
+                   help='a training log (train_log.csv) for the minutes table')
+    p.add_argument('--link', action='append', default=[], metavar='NAME=MARKDOWN',
+                   help='extra Markdown (pictures) under a run')
+    p.add_argument('--out', required=True, help='the Markdown file to write')
+    args = p.parse_args(argv)
+
+    def pairs(items):
+        out = {}
+        for item in items:
+            if '=' not in item:
+                p.error(f'expected NAME=VALUE, got {item!r}')
+            k, v = item.split('=', 1)
+            out[k] = v
+        return out
+
+    runs = {k: Path(v) for k, v in pairs(args.run).items()}
+    missing = [str(d) for d in runs.values() if not (d / 'results.json').is_file()]
+    if missing:
+        print(f'no results.json in {", ".join(missing)}', file=sys.stderr)
+        return 1
+    text = page(runs, {k: Path(v) for k, v in pairs(args.train).items()}, pairs(args.link))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""The results page puts our evaluation next to the paper's rows of the matching dataset."""
+
+from __future__ import annotations
+
+import json
+
+from mesh_mcl_ros.evaluation import results_page
+
+
+def _results(tmp_path):
+    pr = {'recall@4': 0.9, 'recall@2': 0.8, 'recall@1': 0.61, 'recall@0.5': 0.3,
+          'recall@0.25': 0.1, 'recall@0.1': 0.0, 'mean_error_m': 1.234}
+    mcl = dict(pr, median_yaw_error_deg=0.5)
+    r = {'place_recognition': {'random': pr, 'decoder_conf': pr},
+         'mcl': {'continuous': {'decoder_conf': mcl, 'decoder_conf+map': dict(mcl, **{
+             'recall@1': 0.97})}, 'reinit': {'decoder_conf': mcl, 'decoder_conf+map': mcl}},
+         'recovery': {'decoder_conf': {'with_injection': {'recovered_fraction': 1.0},
+                                       'without_injection': {'recovered_fraction': 0.2}}},
+         'meta': {'world': 'hall', 'num_trajectories': 5, 'steps_per_trajectory': [120] * 5,
+                  'rate_hz': 1.0, 'as_built': 'light', 'seed': 1, 'elapsed_s': 120.0,
+                  'command': 'mesh-mcl evaluate --world hall --model m.pt'}}
+    d = tmp_path / 'eval_hall'
+    d.mkdir()
+    (d / 'results.json').write_text(json.dumps(r))
+    return d
+
+
+def test_page_has_paper_and_our_rows(tmp_path):
+    d = _results(tmp_path)
+    log = tmp_path / 'train_log.csv'
+    log.write_text('epoch,seconds\n1,1800\n2,1200\n')
+    out = tmp_path / 'page.md'
+    assert results_page.main(['--run', f'hall={d}', '--train', f'hall={log}',
+                              '--out', str(out)]) == 0
+    text = out.read_text()
+    # the paper's Hilti row of the confidence decoder (Table II, Continuous / Reinit R@1 m)
+    assert '| paper (Hilti) | Transformer Decoder w/ Confidence Pred. | 0.99 / 0.89 | ' \
+           '0.99 / 0.89 | 0.91 / 0.89 |' in text
+    assert '| **ours (hall)** | Transformer Decoder w/ Confidence Pred. | 0.90 | 0.80 | 0.61 |' \
+        in text
+    assert '+ map likelihood + registration | 0.90 / 0.90 | 0.80 / 0.80 | 0.97 / 0.61' in text
+    assert '| hall | 50 |' in text and '600 steps' in text
+    assert 'mesh-mcl evaluate --world hall --model m.pt' in text
+    assert 'with / without injection): Transformer Decoder w/ Confidence Pred. 1.00 / 0.20' \
+        in text
+
+
+def test_missing_results_is_an_error(tmp_path, capsys):
+    assert results_page.main(['--run', f'x={tmp_path}', '--out', str(tmp_path / 'p.md')]) == 1
+    assert 'no results.json' in capsys.readouterr().err
