@@ -11,7 +11,8 @@ trajectory files.
    to the middle of corridors and doors.
 2. **Goals**: successive random goals in the largest connected component, on another storey
    with probability STOREY_CHANGE_PROB, at least MIN_GOAL_DIST_M away otherwise, in open
-   floor (GOAL_CLEARANCE_M of free space), joined by shortest paths
+   floor (GOAL_CLEARANCE_M of free space) -- in a building that names its rooms (an IFC
+   model's ``IfcSpace``), in a room not yet visited --, joined by shortest paths
    (``scipy.sparse.csgraph.dijkstra``). Where the next path turns back, the robot walks a
    small loop (TURN_RADIUS_M) at the goal instead of reversing on the spot.
 3. **Smoothing**: the path is resampled every DENSE_STEP_M and Gaussian-smoothed
@@ -193,6 +194,9 @@ class NavGraph:
         self.labels = labels
         self.main = np.flatnonzero(labels == counts.argmax()) if len(counts) else \
             np.empty(0, np.int64)
+        rooms = getattr(building, 'walk_rooms', None)
+        #: ``(M,)`` room of each node (IFC models), or None.
+        self.room = None if rooms is None or len(rooms) != n else np.asarray(rooms)
         heights = building.floor_heights()
         self.storey_heights = heights if len(heights) else np.array([pts[:, 2].min()])
         self.storey = np.abs(pts[:, 2][:, None] - self.storey_heights[None]).argmin(axis=1)
@@ -429,9 +433,10 @@ def _plan_legs(graph: NavGraph, length_m: float, v_lo: float, v_hi: float,
         goals = main
     current = int(goals[rng.integers(len(goals))])
     legs, total, heading = [], 0.0, None
+    visited: set[int] = set()
     with tqdm(total=round(length_m), desc='walk', unit='m', disable=length_m < 500) as bar:
         while total < length_m:
-            target = _pick_goal(graph, goals, current, rng)
+            target = _pick_goal(graph, goals, current, rng, visited)
             _, (seq,) = graph.path(current, np.array([target]))
             if len(seq) < 2:
                 goals = goals[goals != target]
@@ -440,6 +445,8 @@ def _plan_legs(graph: NavGraph, length_m: float, v_lo: float, v_hi: float,
             if heading is not None and goal_level >= GOAL_CLEARANCE_M - 1e-9:
                 leg = _turn_loop(leg, heading)
             legs.append(leg)
+            if graph.room is not None:
+                visited |= {int(r) for r in graph.room[seq] if r >= 0}
             step = float(np.sum(np.linalg.norm(np.diff(leg, axis=0), axis=1)))
             total += step
             bar.update(round(step))
@@ -449,7 +456,21 @@ def _plan_legs(graph: NavGraph, length_m: float, v_lo: float, v_hi: float,
 
 
 def _pick_goal(graph: NavGraph, goals: np.ndarray, current: int,
-               rng: np.random.Generator) -> int:
+               rng: np.random.Generator, visited: set[int] | None = None) -> int:
+    if graph.room is not None:
+        # a building with named rooms (IFC): tour them, the next goal in a room not yet
+        # visited (each room equally likely, whatever its size); all seen: start again
+        rooms = np.unique(graph.room[goals])
+        rooms = rooms[rooms >= 0]
+        fresh = np.array([r for r in rooms if r not in (visited or set())
+                          and r != graph.room[current]], dtype=np.int64)
+        if len(fresh) == 0 and visited is not None:
+            visited.clear()
+            fresh = rooms[rooms != graph.room[current]]
+        if len(fresh):
+            room = fresh[rng.integers(len(fresh))]
+            cand = goals[graph.room[goals] == room]
+            return int(cand[rng.integers(len(cand))])
     storeys = np.unique(graph.storey[goals])
     here = graph.storey[current]
     if len(storeys) > 1 and rng.random() < STOREY_CHANGE_PROB:

@@ -184,8 +184,9 @@ def test_fzk_with_flipped_elements_gives_the_same_floors(shared_data):
 
 
 def test_fzk_walks_visit_both_storeys_and_most_rooms(shared_data):
-    """Issue 10 bar: with the doors open and the spiral stair walkable, the evaluation's five
-    walks reach both storeys and >= 80 % of the rooms."""
+    """Issue 10 bar: with the doors open, the spiral stair walkable and goals touring the
+    IfcSpace rooms, each of the evaluation's five walks reaches both storeys and >= 80 % of
+    the rooms."""
     from scipy.spatial import cKDTree
 
     from mesh_mcl_ros.mesh import load_mesh
@@ -197,14 +198,14 @@ def test_fzk_walks_visit_both_storeys_and_most_rooms(shared_data):
     room = ifc.rooms_of_points(g.points, mesh.metadata[ifc.SPACES_KEY])
     tree = cKDTree(g.points)
     rng = np.random.default_rng(1)
-    rooms, storeys = set(), set()
+    assert g.room is not None                  # the IfcSpace rooms reach the walk planner
+    every = len(set(room[room >= 0]))
     for _ in range(5):
         walk = generate_walk(b, 119.0, 1.0, rng, graph=g)
         _, idx = tree.query(walk.poses[:, :3] - [0, 0, b.sampler.cfg.height_mean_m])
-        rooms |= {int(r) for r in room[idx] if r >= 0}
-        storeys |= {int(s) for s in g.storey[idx]}
-    assert storeys == {0, 1}
-    assert len(rooms) >= 0.8 * len(set(room[room >= 0]))
+        rooms = {int(r) for r in room[idx] if r >= 0}
+        storeys = {int(s) for s in g.storey[idx]}
+        assert storeys == {0, 1} and len(rooms) >= 0.8 * every, (storeys, rooms)
 
 
 def test_ifc_model_round_trip_train_evaluate_node(shared_data, tmp_path):

@@ -12,6 +12,7 @@ import trimesh
 from mesh_mcl_ros.config import Config, FloorConfig
 from mesh_mcl_ros.errors import NoFloorError
 from mesh_mcl_ros.mesh.floors import find_floors
+from mesh_mcl_ros.mesh.ifc import rooms_of_points, SPACES_KEY
 from mesh_mcl_ros.mesh.loading import load_mesh
 from mesh_mcl_ros.mesh.poses import PoseSampler
 from mesh_mcl_ros.mesh.scene import MeshMap
@@ -44,6 +45,9 @@ class Building:
         self.sampler = sampler
         self._floor_cfg = floor_cfg
         self.walk_points = floor_points if walk_points is None else walk_points
+        #: ``(W,)`` room (IFC ``IfcSpace``) of each walk point, ``-1`` outside; None when the
+        #: mesh names no rooms. Walks then tour the rooms (``trajectories``).
+        self.walk_rooms: np.ndarray | None = None
 
     @classmethod
     def from_mesh(cls, mesh: trimesh.Trimesh, cfg: Config) -> Building:
@@ -70,7 +74,11 @@ class Building:
         sampler = PoseSampler(points, cfg.poses, clearance=clearance)
         log.info('building %s: %d floor points, V = %.0f m^3', mesh_map.fingerprint[:12],
                  len(points), volume)
-        return cls(mesh_map, points, clearance, volume, sampler, cfg.floors, walk_points=walk)
+        out = cls(mesh_map, points, clearance, volume, sampler, cfg.floors, walk_points=walk)
+        spaces = mesh.metadata.get(SPACES_KEY) if mesh.metadata else None
+        if spaces:
+            out.walk_rooms = rooms_of_points(walk, spaces)
+        return out
 
     @classmethod
     def from_file(cls, path: str | Path, cfg: Config) -> Building:
