@@ -39,6 +39,7 @@ def test_page_has_paper_and_our_rows(tmp_path):
     assert '| **ours (hall)** | Transformer Decoder w/ Confidence Pred. | 0.90 | 0.80 | 0.61 |' \
         in text
     assert '+ map likelihood + registration | 0.90 / 0.90 | 0.80 / 0.80 | 0.97 / 0.61' in text
+    assert '| hall | 0.61 | 0.97 | 0.95 | 0.91 (Hilti) | – / – |' in text   # the summary
     assert '| hall | 50 |' in text and '600 steps' in text
     assert 'mesh-mcl evaluate --world hall --model m.pt' in text
     assert 'with / without injection): Transformer Decoder w/ Confidence Pred. 1.00 / 0.20' \
