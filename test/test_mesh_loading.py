@@ -179,7 +179,7 @@ _FINGERPRINT_SCRIPT = ('import sys; from mesh_mcl_ros.mesh import load_mesh, Mes
                        'print(MeshMap.from_trimesh(load_mesh(sys.argv[1])).fingerprint)')
 
 
-@pytest.mark.parametrize('name,loads', [(FZK, 3), (INSTITUTE, 2)])
+@pytest.mark.parametrize('name,loads', [(FZK, 3), (INSTITUTE, 3)])
 def test_ifc_loads_are_identical_across_processes(shared_data, name, loads):
     """Issue 10: the geometry iterator's element order changes between runs; the mesh (and
     so the fingerprint a trained model is checked against) must not."""
