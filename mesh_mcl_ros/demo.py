@@ -10,7 +10,8 @@ which imports nothing from here: this module calls it, never the other way).
    the scans are simulated, so the map and the world differ as on a real site;
 2. **model**: the exported observation model, checked against the map's fingerprint and
    warmed up (TorchScript's first calls are slow) before any cloud arrives;
-3. **bag**: a walk planned on the map (``trajectories.generate_walk``), recorded as an mcap
+3. **bag**: a walk planned in the as-built world (``trajectories.generate_walk``: round its
+   clutter and closed doors, as the evaluation's walks), recorded as an mcap
    bag with ``simulate-bag``'s message layout (:func:`simulate_walk_bag`: full XT32 clouds at
    :data:`CLOUD_RATE_HZ`, drifting odometry and ground truth at :data:`ODOM_RATE_HZ`);
 4. **localize**: the bag replayed in real time into a ``LocalizerNode`` started from a global
@@ -195,6 +196,8 @@ class DemoScene:
         building: its :class:`~mesh_mcl_ros.mesh.Building` (floors, V, pose sampler).
         world_map: the as-built variant's ray-casting map, where scans are simulated.
         floor_heights: ``(S,)`` storey heights of the map, metres.
+        walk_building: the as-built variant's Building, where the walk is planned (round its
+            clutter and closed doors, as the evaluation's walks); the map's for ``none``.
     """
 
     name: str
@@ -202,22 +205,24 @@ class DemoScene:
     building: Any
     world_map: Any
     floor_heights: np.ndarray
+    walk_building: Any = None
 
 
 def build_scene(opts: DemoOptions, cfg: Config) -> DemoScene:
     """Stage 1: the map as a Building and its as-built variant (seeded by ``opts.seed``)."""
-    from mesh_mcl_ros.mesh import Building, load_mesh, MeshMap
+    from mesh_mcl_ros.mesh import Building, load_mesh
     from mesh_mcl_ros.worlds import as_built, build_world
 
     map_mesh = load_mesh(Path(opts.mesh), cfg.mesh) if opts.mesh else \
         build_world(opts.world or DEFAULT_WORLD, WORLD_SEED)
     building = Building.from_mesh(map_mesh, cfg)
-    world_map = building.mesh_map if opts.as_built == 'none' else \
-        MeshMap.from_trimesh(as_built(map_mesh, opts.as_built, opts.seed))
+    walk_building = building if opts.as_built == 'none' else \
+        Building.from_mesh(as_built(map_mesh, opts.as_built, opts.seed), cfg)
     heights = np.asarray(building.floor_heights(), dtype=np.float64)
     if len(heights) == 0:
         heights = np.array([float(np.min(building.floor_points[:, 2]))])
-    return DemoScene(opts.map_name, map_mesh, building, world_map, heights)
+    return DemoScene(opts.map_name, map_mesh, building, walk_building.mesh_map, heights,
+                     walk_building)
 
 
 @dataclass
@@ -247,7 +252,7 @@ class WalkBag:
 def simulate_walk_bag(scene: DemoScene, cfg: Config, path: Path, duration_s: float,
                       cloud_rate_hz: float, odom_rate_hz: float,
                       rng: np.random.Generator) -> WalkBag:
-    """Stage 3: a walk planned on the map, ray-cast in the as-built world, as an mcap bag.
+    """Stage 3: a walk planned and ray-cast in the as-built world, as an mcap bag.
 
     The same topics, frames and message layout as ``mesh-mcl simulate-bag`` (whose helpers
     :func:`~mesh_mcl_ros.commands.simulate_bag.xt32_cloud` and ``body_twist`` do the work):
@@ -260,7 +265,7 @@ def simulate_walk_bag(scene: DemoScene, cfg: Config, path: Path, duration_s: flo
     from mesh_mcl_ros.trajectories import generate_walk, odometry_with_drift
 
     sim = LidarSimulator(scene.world_map, get_pattern(cfg.sensor, full=True), cfg.noise)
-    walk = generate_walk(scene.building, duration_s, odom_rate_hz, rng)
+    walk = generate_walk(scene.walk_building or scene.building, duration_s, odom_rate_hz, rng)
     drifted = odometry_with_drift(walk, rng)
     extrinsic = np.asarray(cfg.node.lidar_extrinsic, float)
     step = max(1, int(round(odom_rate_hz / cloud_rate_hz)))
