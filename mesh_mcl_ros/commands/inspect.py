@@ -76,7 +76,8 @@ def inspect_building(target: str, cfg: Config, plots_dir: str | Path | None = No
     spaces = mesh.metadata.get(SPACES_KEY, [])
     rooms = None
     if spaces:
-        room = rooms_of_points(graph.points, spaces)
+        # the Building placed its walk points in the rooms already (Building.walk_rooms)
+        room = graph.room if graph.room is not None else rooms_of_points(graph.points, spaces)
         with_floor = sorted({int(r) for r in room[room >= 0]})
         reached = {int(r) for r in room[graph.main] if r >= 0}
         rooms = {'ifc_spaces': len(spaces), 'with_floor': len(with_floor),
