@@ -338,6 +338,11 @@ class TrainConfig:
     #: (``DecoderNetwork.loss_grouped``: with wrong-heading negatives, ``joint`` closed the
     #: gate for good on the apartment).
     gate_loss: str = 'detached'
+    #: Decoder models: weight of the winner-takes-all term ``-max_k log N_k(r_gt)`` added to
+    #: Eq. 2 / 3 (``model.losses.best_component_nll``; 0 switches it off, the paper). Without
+    #: it the K hypotheses of every model trained here collapsed onto one mean, and on the
+    #: stairwell that one component sat between the storeys (issue 13 note).
+    wta_weight: float = 0.0
 
 
 @dataclass

@@ -91,17 +91,20 @@ class TrainResult:
 class TrainStep(nn.Module):
     """Loss of one batch as a module's ``forward`` (what DDP wraps)."""
 
-    def __init__(self, net: nn.Module, volume_m3: float, detach_gate: bool = False) -> None:
+    def __init__(self, net: nn.Module, volume_m3: float, detach_gate: bool = False,
+                 wta_weight: float = 0.0) -> None:
         super().__init__()
         self.net = net
         self.volume_m3 = float(volume_m3)
         self.detach_gate = bool(detach_gate)
+        self.wta_weight = float(wta_weight)
 
     def forward(self, points: torch.Tensor, fps: list[torch.Tensor], ball: list[torch.Tensor],
                 gt: torch.Tensor, use_confidence: bool = True,
                 negative: torch.Tensor | None = None) -> torch.Tensor:
         return self.net.loss_grouped(points, fps, ball, gt, self.volume_m3,
-                                     use_confidence, negative, self.detach_gate).mean()
+                                     use_confidence, negative, self.detach_gate,
+                                     self.wta_weight).mean()
 
 
 def learning_rate(tc, step: int) -> float:
@@ -169,6 +172,8 @@ class Trainer:
         if tc.gate_loss not in GATE_LOSSES:
             raise ConfigError(f'train.gate_loss must be one of {GATE_LOSSES}, got '
                               f'"{tc.gate_loss}"')
+        if not tc.wta_weight >= 0:
+            raise ConfigError(f'train.wta_weight must be >= 0, got {tc.wta_weight}')
         if tc.schedule not in SCHEDULES:
             raise ConfigError(f'train.schedule must be one of {SCHEDULES}, got "{tc.schedule}"')
         if cfg.heading.mode not in HEADING_MODES:
@@ -203,7 +208,8 @@ class Trainer:
         self.net.set_normalization(torch.as_tensor(center), scale)
         self.net.to(self.device)
         self.step_module: nn.Module = TrainStep(self.net, self.scene.volume_m3,
-                                                cfg.train.gate_loss == 'detached')
+                                                cfg.train.gate_loss == 'detached',
+                                                cfg.train.wta_weight)
         if self.world > 1:
             self.step_module = nn.parallel.DistributedDataParallel(
                 self.step_module, device_ids=[self.device.index] if self.device.type == 'cuda'
@@ -460,7 +466,7 @@ class Trainer:
         if not val:
             return {}
         self.net.eval()
-        errors, heading_ok = [], []
+        errors, heading_ok, nearest = [], [], []
         devices = [self.device.index or 0] if self.device.type == 'cuda' else []
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(VAL_TORCH_SEED)
@@ -473,6 +479,8 @@ class Trainer:
                 yaw = yaw_of(batch['poses'].numpy()[:, 3:])
                 for i, mog in enumerate(mogs):
                     errors.append(float(np.linalg.norm(mog.map_estimate() - gt[i])))
+                    nearest.append(float(np.min(np.linalg.norm(
+                        np.asarray(mog.means) - gt[i], axis=1))))
                     h = mog.heading_estimate()
                     if h is not None:
                         heading_ok.append(abs(float(wrap(h - yaw[i]))) < math.radians(10.0))
@@ -480,6 +488,10 @@ class Trainer:
         out = {f'val_{k}': v for k, v in recall_summary(np.asarray(errors)).items()}
         if heading_ok:
             out['val_heading_ok'] = float(np.mean(heading_ok))
+        # the best of the K hypotheses, whatever its weight: what the filter can still use
+        # (much above val_recall@1: the MoG ranks its components wrongly; equal: they
+        # coincide or the right place is not among them)
+        out['val_any_hypothesis@1'] = float(np.mean(np.asarray(nearest) <= 1.0))
         return out
 
     def _val_plain(self, batch: dict) -> list[MoG]:

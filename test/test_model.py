@@ -15,7 +15,8 @@ from mesh_mcl_ros.errors import ConfigError, InputError
 from mesh_mcl_ros.model import grouping, MoG
 from mesh_mcl_ros.model.decoder import Float32Linear
 from mesh_mcl_ros.model.diffusion import cosine_betas
-from mesh_mcl_ros.model.losses import confidence_nll, mog_log_prob, mog_nll
+from mesh_mcl_ros.model.losses import (best_component_nll, confidence_nll, mog_log_prob,
+                                       mog_nll)
 from mesh_mcl_ros.model.network import build_model, count_parameters
 
 
@@ -71,6 +72,32 @@ def test_mog_nll_equals_hand_computed_two_component_value():
     expected = -math.log(0.25 * n1 + 0.75 * n2)
     assert mog_nll(r, means, sigmas, log_w).item() == pytest.approx(expected, rel=1e-12)
     assert mog_log_prob(r, means, sigmas, log_w).item() == pytest.approx(-expected, rel=1e-12)
+
+
+def test_best_component_nll_is_the_winner_alone():
+    r = torch.tensor([[1.0, 2.0, 0.5]], dtype=torch.float64)
+    means = torch.tensor([[[1.0, 2.0, 0.0], [3.0, 2.0, 0.5]]], dtype=torch.float64)
+    sigmas = torch.tensor([[[1.0, 0.5], [2.0, 1.0]]], dtype=torch.float64)
+    # the same two components as above: component 1 explains r best, weights play no part
+    n1 = (2 * math.pi) ** -1.5 / 0.5 * math.exp(-0.5 * 1.0)
+    expected = -math.log(n1)
+    assert best_component_nll(r, means, sigmas).item() == pytest.approx(expected, rel=1e-12)
+
+
+def test_winner_takes_all_breaks_coinciding_hypotheses():
+    """Identical components get identical MoG-NLL gradients (they can never part); the
+    winner-takes-all term moves only one of them."""
+    r = torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64)
+    means = torch.zeros(1, 5, 3, dtype=torch.float64, requires_grad=True)
+    sigmas = torch.ones(1, 5, 2, dtype=torch.float64)
+    log_w = torch.log(torch.full((1, 5), 0.2, dtype=torch.float64))
+    mog_nll(r, means, sigmas, log_w).sum().backward()
+    g = means.grad[0, :, 2].clone()
+    assert torch.allclose(g, g[0].expand(5)) and g[0] < 0
+    means.grad = None
+    best_component_nll(r, means, sigmas).sum().backward()
+    moved = (means.grad[0].abs().sum(dim=1) > 0).sum().item()
+    assert moved == 1 and means.grad[0, :, 2].min() == pytest.approx(-3.0)
 
 
 def test_confidence_nll_limits_and_formula():

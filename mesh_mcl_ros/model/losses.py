@@ -26,12 +26,34 @@ def mog_log_prob(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tensor,
     Returns:
         ``(B,)`` log densities (log-sum-exp over the components).
     """
+    return torch.logsumexp(log_w + component_log_probs(r, means, sigmas), dim=-1)
+
+
+def component_log_probs(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tensor
+                        ) -> torch.Tensor:
+    """``log N_k(r)`` of every component, without the mixture weights -> ``(B, K)``
+    (shapes as :func:`mog_log_prob`)."""
     d = r.unsqueeze(1) - means
     sxy = sigmas[..., 0]
     sz = sigmas[..., 1]
     maha = (d[..., 0] ** 2 + d[..., 1] ** 2) / sxy ** 2 + d[..., 2] ** 2 / sz ** 2
-    log_n = -1.5 * _LOG_2PI - 2.0 * torch.log(sxy) - torch.log(sz) - 0.5 * maha
-    return torch.logsumexp(log_w + log_n, dim=-1)
+    return -1.5 * _LOG_2PI - 2.0 * torch.log(sxy) - torch.log(sz) - 0.5 * maha
+
+
+def best_component_nll(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tensor
+                       ) -> torch.Tensor:
+    """Winner-takes-all term ``-max_k log N_k(r)`` -> ``(B,)`` (``train.wta_weight``).
+
+    Only the component that explains the ground truth best gets its gradient, whatever the
+    mixture weights say. The MoG NLL alone gives identical components identical gradients, so
+    once the K hypotheses coincide they stay together (measured on every model trained with
+    Eq. 2/3 alone: all five means within centimetres of each other); this term pulls the
+    winner towards each sample and leaves the others where they are, so different
+    components specialise on different places (Rupprecht et al., ICCV 2017, "Learning in an
+    uncertain world"; Makansi et al., CVPR 2019, "Overcoming limitations of mixture density
+    networks"). Not in the paper.
+    """
+    return -component_log_probs(r, means, sigmas).max(dim=-1).values
 
 
 def mog_nll(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tensor,

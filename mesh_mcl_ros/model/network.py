@@ -34,7 +34,8 @@ from mesh_mcl_ros.config import ModelConfig
 from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.model.decoder import MoGDecoder
 from mesh_mcl_ros.model.diffusion import DiffusionHead, uniform_mog_params
-from mesh_mcl_ros.model.losses import confidence_nll, mog_nll, wrong_heading_nll
+from mesh_mcl_ros.model.losses import (best_component_nll, confidence_nll, mog_nll,
+                                       wrong_heading_nll)
 from mesh_mcl_ros.model.pointnet2 import PointNet2Encoder
 
 Outputs = Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
@@ -116,7 +117,7 @@ class DecoderNetwork(_Normalized):
                      ball_idx: List[torch.Tensor], gt: torch.Tensor,
                      volume_m3: float, use_confidence: bool = True,
                      negative: Optional[torch.Tensor] = None,
-                     detach_gate: bool = False) -> torch.Tensor:
+                     detach_gate: bool = False, wta_weight: float = 0.0) -> torch.Tensor:
         """Per-sample loss ``(B,)``; ``gt (B, 3)`` metres.
 
         Eq. 3 (confidence NLL) for a model with the confidence head, Eq. 2 (MoG NLL) without
@@ -133,21 +134,28 @@ class DecoderNetwork(_Normalized):
 
         Samples flagged in ``negative (B,)`` (scans rotated to a wrong heading) get
         ``-log(1 - beta)`` instead (confidence models with ``use_confidence`` only).
+
+        ``wta_weight`` (``train.wta_weight``) > 0 adds that multiple of the winner-takes-all
+        term :func:`~mesh_mcl_ros.model.losses.best_component_nll` to every positive sample,
+        which keeps the K hypotheses apart.
         """
         means, sigmas, log_w, beta_logit = self._params(
             self.encoder.forward_grouped(points, fps_idx, ball_idx))
         nll = mog_nll(gt, means, sigmas, log_w)
+        wta = wta_weight * best_component_nll(gt, means, sigmas) if wta_weight > 0 \
+            else torch.zeros_like(nll)
         if not self.confidence:
-            return nll
+            return nll + wta
         if use_confidence:
             if detach_gate:
                 loss = nll + confidence_nll(-nll.detach(), beta_logit, volume_m3)
             else:
                 loss = confidence_nll(-nll, beta_logit, volume_m3)
+            loss = loss + wta
             if negative is not None:
                 loss = torch.where(negative, wrong_heading_nll(beta_logit), loss)
             return loss
-        return nll + 0.0 * beta_logit
+        return nll + wta + 0.0 * beta_logit
 
 
 class DiffusionNetwork(_Normalized):
