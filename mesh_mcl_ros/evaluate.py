@@ -31,7 +31,7 @@ from mesh_mcl_ros.evaluation.methods import Method, make_methods, predict_all
 from mesh_mcl_ros.evaluation.place_recognition import place_errors, query_positions
 from mesh_mcl_ros.evaluation.recovery import RecoveryRun, plan_trials, run_recovery
 from mesh_mcl_ros.evaluation.sequences import QuerySequence, storey_of, storeys
-from mesh_mcl_ros.metrics import summarize_errors, summarize_yaw
+from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY, summarize_errors, summarize_yaw
 
 log = logging.getLogger(__name__)
 
@@ -73,17 +73,36 @@ class EvaluationResult:
     snapshot_method: str
     snapshot_plan: dict[int, tuple[int, list[int]]]
     meta: dict[str, Any] = field(default_factory=dict)
+    #: ``{method: (Q, 3)}`` place-recognition positions, in the order of ``queries``
+    places: dict[str, np.ndarray] = field(default_factory=dict)
+    #: storey floor heights of the map (m) and the sensor's mounting height: with more than
+    #: one storey every row also reports ``right_storey``, the share of estimates on the
+    #: true position's storey (``evaluation.sequences.storey_of``)
+    floor_heights: np.ndarray | None = None
+    sensor_height_m: float = 0.0
+
+    def _right_storey(self, estimates: np.ndarray, truths: np.ndarray) -> dict[str, float]:
+        h = self.floor_heights
+        if h is None or len(np.asarray(h).reshape(-1)) < 2 or len(estimates) == 0:
+            return {}
+        ok = storey_of(estimates, h, self.sensor_height_m) == \
+            storey_of(truths, h, self.sensor_height_m)
+        return {RIGHT_STOREY_KEY: float(np.mean(ok))}
 
     def to_json(self) -> dict[str, Any]:
         """The DESIGN.md object (plain floats, ``None`` for undefined means)."""
         def table(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-            return {m: summarize_errors(e, self.radii_m) for m, e in errors.items()}
+            return {m: {**summarize_errors(e, self.radii_m),
+                        **(self._right_storey(self.places[m], self.queries)
+                           if m in self.places else {})}
+                    for m, e in errors.items()}
 
         def mcl(runs: dict[str, ModeRun]) -> dict[str, dict[str, float]]:
             out = {}
             for m, r in runs.items():
                 out[m] = {**summarize_errors(r.all_errors(), self.radii_m),
-                          **summarize_yaw(r.all_yaw_errors())}
+                          **summarize_yaw(r.all_yaw_errors()),
+                          **self._right_storey(*r.all_positions())}
             return out
 
         return {
@@ -144,12 +163,13 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
     if cfg.filter.inject_k == 0:
         log.warning('filter.inject_k = 0: the recovery runs "with injection" inject nothing')
 
-    pr, betas, cont, reinit, recovery = {}, {}, {}, {}, {}
+    pr, betas, cont, reinit, recovery, places = {}, {}, {}, {}, {}, {}
     map_cont, map_reinit, map_recovery = {}, {}, {}
     for method in methods:
         name = method.name
         preds = predict_all(method, sequences, progress)
         pr[name] = place_errors(preds, sequences)
+        places[name] = np.concatenate(preds.places)
         betas[name] = preds.betas()
         # the paper's filter (MoG weights only), then -- filter.map_likelihood -- map mode
         for mesh_map, c, r, rec, key in (
@@ -197,7 +217,7 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
     info.update(meta or {})
     return EvaluationResult(names, list(ev.recall_radii_m), pr, betas, cont, reinit, recovery,
                             query_positions(sequences), sequences, snap_method, snap_plan,
-                            info)
+                            info, places, heights, cfg.poses.height_mean_m)
 
 
 def quick_config(cfg: Config) -> Config:

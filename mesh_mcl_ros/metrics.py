@@ -17,6 +17,10 @@ from mesh_mcl_ros.errors import InputError
 #: The paper's radii, metres (Tables I and II).
 DEFAULT_RADII_M = (4.0, 2.0, 1.0, 0.5)
 
+#: Result key of the share of estimates on the true position's storey (buildings with more
+#: than one storey; ``evaluate.EvaluationResult``).
+RIGHT_STOREY_KEY = 'right_storey'
+
 
 def recall_key(radius_m: float) -> str:
     """``'recall@4'``, ``'recall@0.5'``: the results key of one radius (DESIGN.md)."""

@@ -175,8 +175,9 @@ def test_json_has_exactly_the_design_keys(setup):
         # MCL: the paper's filter and the map-mode rows (filter.map_likelihood, on by default)
         assert set(table) <= {'decoder_conf', 'random', 'decoder_conf+map', 'random+map'}
         for row in table.values():
+            # two storeys: every row also tells how often the estimate is on the right one
             assert list(row) == METRIC_KEYS + (YAW_KEYS if table is not out['place_recognition']
-                                               else [])
+                                               else []) + ['right_storey']
     assert set(out['mcl']['continuous']) == {'decoder_conf', 'random', 'decoder_conf+map',
                                              'random+map'}
     assert set(out['recovery']) == set(out['mcl']['continuous'])
@@ -184,6 +185,18 @@ def test_json_has_exactly_the_design_keys(setup):
     assert out['meta']['missing'] == {'diffusion': 'no file'}
     for runs in out['recovery'].values():
         assert set(runs) == {'with_injection', 'without_injection'}
+
+
+def test_right_storey_tells_the_oracle_from_random(setup):
+    _, _, _, result = setup
+    out = result.to_json()
+    for table in (out['place_recognition'], out['mcl']['continuous']):
+        assert table['decoder_conf']['right_storey'] == pytest.approx(1.0)
+    # a uniform guess over two equal storeys is right about half the time
+    assert 0.2 < out['place_recognition']['random']['right_storey'] < 0.8
+    est, truth = result.continuous['decoder_conf'].all_positions()
+    assert est.shape == truth.shape == (result.queries.shape[0], 3)
+    np.testing.assert_allclose(truth, result.queries)
 
 
 def test_recovery_needs_injection(setup):

@@ -56,10 +56,19 @@ class ModeRun:
     yaw_errors: list[np.ndarray] = field(default_factory=list)
     #: scored steps whose estimate the registration refined (map mode with ``refine``)
     refined: int = 0
+    #: per sequence, the scored estimates (S, 3) and the true positions (S, 3), metres
+    estimates: list[np.ndarray] = field(default_factory=list)
+    truths: list[np.ndarray] = field(default_factory=list)
 
     def all_errors(self) -> np.ndarray:
         """(sum S,) every scored error, sequences concatenated."""
         return np.concatenate(self.errors) if self.errors else np.empty(0)
+
+    def all_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """((sum S, 3) estimates, (sum S, 3) truths) of every scored step."""
+        if not self.estimates:
+            return np.empty((0, 3)), np.empty((0, 3))
+        return np.concatenate(self.estimates), np.concatenate(self.truths)
 
     def all_yaw_errors(self) -> np.ndarray:
         """(sum S,) every scored heading error in degrees, sequences concatenated."""
@@ -138,7 +147,7 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
         for s, seq in enumerate(sequences):
             pf = make_filter(method, cfg, init_sampler, np.random.default_rng([seed, stream, s]),
                              mesh_map)
-            steps, errors, yaw_errors, snaps = [], [], [], []
+            steps, errors, yaw_errors, snaps, estimates = [], [], [], [], []
             feedback = cfg.refine.recenter
             wanted = set(snapshot_sequences.get(s, ()))
             for t in range(len(seq)):
@@ -158,6 +167,7 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
                     steps.append(step)
                     errors.append(float(np.linalg.norm(pose[:3] - seq.truth[t, :3])))
                     yaw_errors.append(yaw_error_deg(pose, seq.truth[t]))
+                    estimates.append(np.asarray(pose[:3], float))
                 position = np.asarray(pose[:3], float)
                 if step in wanted:
                     snaps.append(Snapshot(step, np.array(pf.particles[:, :3], float),
@@ -166,6 +176,8 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
             run.steps.append(np.array(steps, int))
             run.errors.append(np.array(errors, float))
             run.yaw_errors.append(np.array(yaw_errors, float))
+            run.estimates.append(np.array(estimates, float).reshape(-1, 3))
+            run.truths.append(seq.truth[np.asarray(steps, int) - 1, :3].reshape(-1, 3))
             if snaps:
                 run.snapshots[s] = snaps
     return run

@@ -12,6 +12,7 @@ from typing import Any
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.evaluation.methods import METHOD_LABELS
 from mesh_mcl_ros.evaluation.sequences import storey_of, storeys
+from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY
 
 #: Decimals in tables.md (the paper prints two).
 TABLE_DECIMALS = 2
@@ -64,6 +65,8 @@ def _cell(value: Any, best: Any) -> str:
 def _header_name(key: str) -> str:
     if key in YAW_KEYS:
         return YAW_KEYS[key]
+    if key == RIGHT_STOREY_KEY:
+        return 'Right storey ↑'
     if key == ERROR_KEY:
         return 'Error [m] ↓'
     return key.replace('recall@', 'Recall@') + ' m ↑'
