@@ -182,6 +182,16 @@ class ModelConfig:
     dim_feedforward: int = 256
     dropout: float = 0.1
     num_hypotheses: int = 5
+    #: Output heads of the K hypotheses: ``shared`` -- one linear head for mean, sigmas and
+    #: weight logit that every hypothesis query goes through (the models trained up to issue
+    #: 13); ``separate`` -- one head per hypothesis, as a classic mixture density network's
+    #: output layer (paper: "linear prediction heads on the final decoder layer"). With
+    #: ``shared`` the decoder's single memory token washed the queries out (the spread of the
+    #: five query features fell from 16 to 1.4 through the two layers) and every model trained
+    #: here predicted five coinciding components -- on the stairwell one broad component
+    #: between the storeys (sigma_z 2.3 m). Separate heads keep K distinct means from the same
+    #: features.
+    hypothesis_heads: str = 'shared'
     #: Lower bound added to the softplus of the sigma heads, metres (normalised units x scale).
     sigma_min_m: float = 0.05
     #: Diffusion head only: denoising steps.
@@ -343,6 +353,10 @@ class TrainConfig:
     #: it the K hypotheses of every model trained here collapsed onto one mean, and on the
     #: stairwell that one component sat between the storeys (issue 13 note).
     wta_weight: float = 0.0
+    #: > 0: the winner-takes-all weight falls linearly from ``wta_weight`` to 0 over this many
+    #: optimiser steps (0: constant). A constant 0.5 on the stairwell left validation worse
+    #: than without at every epoch up to 8 (mean error 7.0 vs 4.5 m; issue 13 note).
+    wta_decay_steps: int = 0
 
 
 @dataclass

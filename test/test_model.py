@@ -100,6 +100,49 @@ def test_winner_takes_all_breaks_coinciding_hypotheses():
     assert moved == 1 and means.grad[0, :, 2].min() == pytest.approx(-3.0)
 
 
+def _fit_two_modes(heads: str, seed: int = 0, steps: int = 300):
+    """Train a small decoder (``model.hypothesis_heads = heads``) on one fixed embedding
+    whose ground truth is z = -0.5 or +0.5 with equal probability -- a scan that could be
+    on either of two identical storeys. Returns the distance of each mode to its nearest
+    mean, the weights and sigma_z."""
+    from mesh_mcl_ros.model.decoder import MoGDecoder
+
+    torch.manual_seed(seed)
+    cfg = ModelConfig(d_model=32, num_heads=2, num_layers=2, dim_feedforward=64, dropout=0.0,
+                      hypothesis_heads=heads, confidence=False)
+    dec = MoGDecoder(cfg, 32)
+    emb = torch.randn(1, 32)
+    opt = torch.optim.Adam(dec.parameters(), lr=3e-3)
+    modes = torch.tensor([[0.0, 0.0, -0.5], [0.0, 0.0, 0.5]])
+    for _ in range(steps):
+        r = modes[torch.randint(0, 2, (64,))]
+        mu, sig, log_w, _ = dec(emb.expand(64, -1))
+        loss = mog_nll(r, mu, sig + 0.01, log_w).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        mu, sig, log_w, _ = dec(emb)
+    return torch.cdist(modes, mu[0]).min(dim=1).values, log_w.exp()[0], sig[0, :, 1]
+
+
+def test_separate_hypothesis_heads_represent_two_storeys_a_shared_head_cannot():
+    torch.set_num_threads(1)
+    near, w, _ = _fit_two_modes('separate')
+    assert near.max() < 0.1                        # a component on each storey
+    assert sorted(w.tolist())[-2] > 0.3            # ... both of them weighted
+    near, w, sz = _fit_two_modes('shared')
+    # the shared head's five components coincide: one broad Gaussian between the storeys
+    assert near.min() > 0.3 and sz.min() > 0.3
+
+
+def test_unknown_hypothesis_heads_are_refused():
+    from mesh_mcl_ros.model.decoder import MoGDecoder
+
+    with pytest.raises(ConfigError, match='hypothesis_heads'):
+        MoGDecoder(ModelConfig(hypothesis_heads='tied'), 256)
+
+
 def test_confidence_nll_limits_and_formula():
     volume = 1184.0
     log_p = torch.tensor([-3.0, -400.0, 2.0], dtype=torch.float64)

@@ -4,7 +4,8 @@
 embedding (``memory``, ``(B, 1, d)``) through ``num_layers`` ``nn.TransformerDecoderLayer``
 blocks (d 256, 4 heads, dropout 0.1, post-norm as in Vaswani et al.). Linear heads on every
 final query give the component mean ``mu`` (3, normalised coordinates), the two standard
-deviations ``sigma_xy, sigma_z`` (softplus, normalised) and a mixture logit (softmax over K).
+deviations ``sigma_xy, sigma_z`` (softplus, normalised) and a mixture logit (softmax over K):
+one head shared by all queries, or one per hypothesis (``model.hypothesis_heads``).
 
 Confidence (paper Sec. III-D): a dedicated extra query token (``K + 1``-th ``tgt`` row) that
 takes part in the self-attention with the hypotheses; ``beta = sigmoid(linear(token))``. The
@@ -16,6 +17,7 @@ means keep centimetre resolution over large buildings.
 
 from __future__ import annotations
 
+import math
 from typing import Optional, Tuple
 
 import torch
@@ -23,6 +25,7 @@ from torch import nn
 import torch.nn.functional as F
 
 from mesh_mcl_ros.config import ModelConfig
+from mesh_mcl_ros.errors import ConfigError
 
 #: Std-dev of the initial hypothesis queries (as nn.Embedding / DETR object queries).
 QUERY_INIT_STD = 1.0
@@ -46,6 +49,27 @@ class Float32Linear(nn.Linear):
         return y
 
 
+class PerHypothesisLinear(nn.Module):
+    """``K`` independent linear maps ``(B, K, d) -> (B, K, out)`` (hypothesis k through its
+    own weights), in float32 with elementwise ops like :class:`Float32Linear`; each map is
+    initialised as ``nn.Linear`` would be."""
+
+    def __init__(self, num: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(num, out_features, in_features))
+        self.bias = nn.Parameter(torch.empty(num, out_features))
+        bound = 1.0 / math.sqrt(in_features)
+        nn.init.uniform_(self.weight, -bound, bound)   # nn.Linear's default, per map
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.float().unsqueeze(-2) * self.weight.float()).sum(dim=-1) + self.bias.float()
+
+
+#: ``model.hypothesis_heads`` choices.
+HYPOTHESIS_HEADS = ('shared', 'separate')
+
+
 class MoGDecoder(nn.Module):
     """Embedding ``(B, E)`` -> ``(mu (B,K,3), sigma (B,K,2), log_w (B,K), beta_logit (B,))``,
     all in normalised coordinates (``sigma`` without the floor)."""
@@ -63,9 +87,14 @@ class MoGDecoder(nn.Module):
             d, int(cfg.num_heads), int(cfg.dim_feedforward), float(cfg.dropout),
             batch_first=True)
         self.layers = nn.TransformerDecoder(layer, int(cfg.num_layers))
-        self.mu_head = Float32Linear(d, 3)
-        self.sigma_head = Float32Linear(d, 2)
-        self.logit_head = Float32Linear(d, 1)
+        if cfg.hypothesis_heads not in HYPOTHESIS_HEADS:
+            raise ConfigError(f'model.hypothesis_heads must be one of {HYPOTHESIS_HEADS}, got '
+                              f'"{cfg.hypothesis_heads}"')
+        k = self.num_hypotheses
+        separate = cfg.hypothesis_heads == 'separate'
+        self.mu_head = PerHypothesisLinear(k, d, 3) if separate else Float32Linear(d, 3)
+        self.sigma_head = PerHypothesisLinear(k, d, 2) if separate else Float32Linear(d, 2)
+        self.logit_head = PerHypothesisLinear(k, d, 1) if separate else Float32Linear(d, 1)
         self.beta_head: Optional[Float32Linear] = Float32Linear(d, 1) if self.confidence else None
         if self.beta_head is not None:
             nn.init.constant_(self.beta_head.bias, BETA_INIT_LOGIT)
