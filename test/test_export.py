@@ -21,11 +21,11 @@ FINGERPRINT = 'ab' * 32
 
 
 def trained_like(head: str = 'decoder', confidence: bool = True, seed: int = 0,
-                 heading: str = 'off'):
+                 heading: str = 'off', heads: str = 'shared'):
     """A tiny network with non-trivial BatchNorm statistics, and its config (a sensor-frame
     model, the paper's, unless ``heading`` names a heading-canonical mode)."""
     cfg = Config()
-    cfg.model = tiny_model_config(head=head, confidence=confidence)
+    cfg.model = tiny_model_config(head=head, confidence=confidence, hypothesis_heads=heads)
     cfg.heading.mode = heading
     torch.manual_seed(seed)
     net = build_model(cfg.model)
@@ -49,10 +49,11 @@ def inputs(cfg: Config, seed: int = 1):
             [torch.from_numpy(b) for b in ball])
 
 
-def export(tmp_path, head='decoder', confidence=True, fingerprint=FINGERPRINT):
-    net, cfg = trained_like(head, confidence)
+def export(tmp_path, head='decoder', confidence=True, fingerprint=FINGERPRINT,
+           heads='shared'):
+    net, cfg = trained_like(head, confidence, heads=heads)
     meta = build_metadata(cfg, fingerprint, 123.0, net.center.tolist(), float(net.scale), {})
-    path = export_model(net, tmp_path / f'{head}-{confidence}.pt', meta)
+    path = export_model(net, tmp_path / f'{head}-{confidence}-{heads}.pt', meta)
     return net, cfg, path
 
 
@@ -62,10 +63,11 @@ def exported(tmp_path_factory):
     return export(tmp_path_factory.mktemp('export'))
 
 
-@pytest.mark.parametrize('head,confidence', [('decoder', True), ('decoder', False),
-                                             ('diffusion', False)])
-def test_eager_scripted_and_reloaded_outputs_are_equal(tmp_path, head, confidence):
-    net, cfg, path = export(tmp_path, head, confidence)
+@pytest.mark.parametrize('head,confidence,heads', [
+    ('decoder', True, 'shared'), ('decoder', False, 'shared'), ('decoder', True, 'separate'),
+    ('diffusion', False, 'shared')])
+def test_eager_scripted_and_reloaded_outputs_are_equal(tmp_path, head, confidence, heads):
+    net, cfg, path = export(tmp_path, head, confidence, heads=heads)
     folded = fold_batchnorm(net)
     scripted = script_model(folded)
     reloaded, meta = load_exported(path)
@@ -96,6 +98,7 @@ def test_eager_scripted_and_reloaded_outputs_are_equal(tmp_path, head, confidenc
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
     assert meta['head'] == head and meta['mesh_fingerprint'] == FINGERPRINT
     assert meta['config']['model']['sa_npoints'] == cfg.model.sa_npoints
+    assert meta['config']['model']['hypothesis_heads'] == heads
 
 
 def test_metadata_contract(exported):
