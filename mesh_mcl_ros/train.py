@@ -275,7 +275,7 @@ class Trainer:
                 f'{state["mesh_fingerprint"][:16]}..., not on this one '
                 f'({self.scene.fingerprint[:16]}...); resume with the same --mesh or use a new '
                 '--out folder')
-        saved = Config.from_dict(state['config'])
+        saved = Config.from_dict(checkpoint_config(state['config']))
         if saved.model != self.cfg.model or saved.heading != self.cfg.heading:
             raise ModelFileError(f'{self._checkpoint_path()} was trained with another model '
                                  'config; resume with the same --config/--set model.* values '
@@ -590,6 +590,22 @@ def plot_learning_curve(history: list[dict], path: Path) -> None:
     os.replace(tmp, path)
 
 
+#: Model keys added after checkpoints were already written, with the value those older
+#: checkpoints were trained with (what a missing key meant then).
+LEGACY_MODEL_DEFAULTS = {'hypothesis_heads': 'shared'}
+
+
+def checkpoint_config(config: dict) -> dict:
+    """A checkpoint's saved config dict with the model keys it predates filled in with
+    what they meant then (:data:`LEGACY_MODEL_DEFAULTS`), not with today's defaults."""
+    config = dict(config)
+    model = dict(config.get('model') or {})
+    for key, value in LEGACY_MODEL_DEFAULTS.items():
+        model.setdefault(key, value)
+    config['model'] = model
+    return config
+
+
 def read_checkpoint(path: str | Path) -> dict:
     """Load a trainer checkpoint (``torch.load(weights_only=True)``: tensors and plain
     containers only).
@@ -616,7 +632,7 @@ def read_checkpoint(path: str | Path) -> dict:
 def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     """Export the model of a trainer checkpoint to a TorchScript file (``mesh-mcl export``)."""
     state = read_checkpoint(checkpoint)
-    cfg = Config.from_dict(state['config'])
+    cfg = Config.from_dict(checkpoint_config(state['config']))
     net = build_model(cfg.model)
     try:
         net.load_state_dict(state['model'])

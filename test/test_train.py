@@ -16,7 +16,7 @@ from mesh_mcl_ros.errors import ModelFileError
 from mesh_mcl_ros.geometry import quat_from_yaw, rotation, yaw_of
 from mesh_mcl_ros.mesh.walls import direction_histogram
 from mesh_mcl_ros.model.observation import ObservationModel
-from mesh_mcl_ros.train import read_checkpoint, Trainer, export_checkpoint
+from mesh_mcl_ros.train import checkpoint_config, read_checkpoint, Trainer, export_checkpoint
 from test_model import tiny_model_config
 
 
@@ -261,6 +261,16 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path):
         BoxRoomSource().build().sample_poses(1, np.random.default_rng(2)),
         np.random.default_rng(3))[0]
     np.testing.assert_allclose(m1.predict(cloud).means, m2.predict(cloud).means, rtol=1e-6)
+
+
+def test_checkpoints_older_than_a_model_key_keep_what_it_meant_then():
+    old = Config().to_dict()
+    del old['model']['hypothesis_heads']           # written before the key existed
+    assert Config.from_dict(checkpoint_config(old)).model.hypothesis_heads == 'shared'
+    new = Config()
+    new.model.hypothesis_heads = 'separate'
+    assert Config.from_dict(checkpoint_config(new.to_dict())).model.hypothesis_heads == \
+        'separate'
 
 
 def test_foreign_or_corrupt_checkpoints_are_refused(tmp_path):
