@@ -17,6 +17,8 @@ from pathlib import Path
 import shlex
 import sys
 
+from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY
+
 #: The paper's dataset for each benchmark world (``worlds.WORLDS``).
 PAPER_DATASET = {'hall': 'Hilti', 'apartment': 'Apartment', 'stairwell': 'Stairwell',
                  'site': 'Aesch'}
@@ -90,17 +92,21 @@ def summary(runs: dict[str, dict]) -> list[str]:
     """The headline table: the confidence decoder's MCL Continuous Recall@1 m per world, with
     the paper's filter and in map mode, next to the bar and the paper."""
     out = ['| world | paper filter | map mode + registration | bar | paper (dataset) | '
-           'ScanContext++ / Diffusion (paper filter) |', '|---|---:|---:|---:|---:|---:|']
+           'ScanContext++ / Diffusion (paper filter) | right storey (paper filter / map) |',
+           '|---|---:|---:|---:|---:|---:|---:|']
     for name, r in runs.items():
         world = r['meta'].get('world') or name
         cont = r['mcl']['continuous']
         get = (lambda m: _f(cont[m]['recall@1']) if m in cont else '–')
+        # one storey, or an evaluation older than the key: no column value
+        storey = (lambda m: _f(cont[m].get(RIGHT_STOREY_KEY)) if m in cont else '–')
         dataset = PAPER_DATASET.get(world)
         paper = PAPER_TABLE2.get(dataset, {}).get('decoder_conf')
         out.append(f'| {name} | {get("decoder_conf")} | {get("decoder_conf+map")} | '
                    f'{_f(BARS.get(name, BARS.get(world)))} | '
                    + (f'{_f(paper[2][0])} ({dataset})' if paper else '–')
-                   + f' | {get("scancontext")} / {get("diffusion")} |')
+                   + f' | {get("scancontext")} / {get("diffusion")} | '
+                   + f'{storey("decoder_conf")} / {storey("decoder_conf+map")} |')
     return out
 
 
@@ -108,9 +114,10 @@ def _f(x) -> str:
     return '–' if x is None else f'{x:.2f}'
 
 
-def table1(name: str, results: dict) -> list[str]:
-    """Markdown rows of Table I for one world: the paper's dataset, then ours."""
-    dataset = PAPER_DATASET.get(name)
+def table1(name: str, results: dict, world: str | None = None) -> list[str]:
+    """Markdown rows of Table I for one run ``name`` of ``world`` (default ``name``): the
+    paper's dataset, then ours."""
+    dataset = PAPER_DATASET.get(world or name)
     head = ['| | Model | R@4 m | R@2 m | R@1 m | R@0.5 m | R@0.25 m | Error [m] |',
             '|---|---|---:|---:|---:|---:|---:|---:|']
     rows = []
@@ -128,10 +135,10 @@ def table1(name: str, results: dict) -> list[str]:
     return head + rows
 
 
-def table2(name: str, results: dict) -> list[str]:
+def table2(name: str, results: dict, world: str | None = None) -> list[str]:
     """Markdown rows of Table II for one world (Continuous / Reinit), the paper's first; our
-    map-mode rows (``+map``) after the paper's methods."""
-    dataset = PAPER_DATASET.get(name)
+    map-mode rows (``+map``) after the paper's methods; ``world`` as in :func:`table1`."""
+    dataset = PAPER_DATASET.get(world or name)
     head = ['| | Model | R@4 m C / R | R@2 m C / R | R@1 m C / R | R@0.5 m C / R | '
             'R@0.25 m C / R | Error [m] C / R | Yaw median [deg] C / R |',
             '|---|---|---:|---:|---:|---:|---:|---:|---:|']
@@ -197,9 +204,9 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
                 f'{meta["rate_hz"]} Hz in the as-built variant `{meta["as_built"]}`, seed '
                 f'{meta["seed"]}, {meta["elapsed_s"] / 60:.1f} min. Regenerate:', '',
                 '```bash', meta['command'], '```', '', '### Table I: place recognition', '']
-        out += table1(world, results)
+        out += table1(name, results, world)
         out += ['', '### Table II: Monte Carlo localization', '']
-        out += table2(world, results)
+        out += table2(name, results, world)
         rec = results.get('recovery', {})
         if rec:
             out += ['', 'Recovery from mode collapse (recovered fraction, with / without '
