@@ -190,7 +190,8 @@ class ModelConfig:
     #: five query features fell from 16 to 1.4 through the two layers) and every model trained
     #: here predicted five coinciding components -- on the stairwell one broad component
     #: between the storeys (sigma_z 2.3 m). Separate heads keep K distinct means from the same
-    #: features.
+    #: features, but on the stairwell that did not help the filter (MCL Continuous Recall@1 m
+    #: 0.06 vs 0.16; docs/training/stairwell_separate), so the default stays ``shared``.
     hypothesis_heads: str = 'shared'
     #: Lower bound added to the softplus of the sigma heads, metres (normalised units x scale).
     sigma_min_m: float = 0.05
@@ -349,14 +350,11 @@ class TrainConfig:
     #: gate for good on the apartment).
     gate_loss: str = 'detached'
     #: Decoder models: weight of the winner-takes-all term ``-max_k log N_k(r_gt)`` added to
-    #: Eq. 2 / 3 (``model.losses.best_component_nll``; 0 switches it off, the paper). Without
-    #: it the K hypotheses of every model trained here collapsed onto one mean, and on the
-    #: stairwell that one component sat between the storeys (issue 13 note).
+    #: Eq. 2 / 3 (``model.losses.best_component_nll``; 0 switches it off, the paper). Tried
+    #: against the coinciding hypotheses (issue 13 note): 0.5 on the stairwell with the shared
+    #: heads left validation worse at every epoch up to 8 (mean error 7.0 vs 4.5 m) and the
+    #: five components still coincided. Kept for experiments, off by default.
     wta_weight: float = 0.0
-    #: > 0: the winner-takes-all weight falls linearly from ``wta_weight`` to 0 over this many
-    #: optimiser steps (0: constant). A constant 0.5 on the stairwell left validation worse
-    #: than without at every epoch up to 8 (mean error 7.0 vs 4.5 m; issue 13 note).
-    wta_decay_steps: int = 0
 
 
 @dataclass

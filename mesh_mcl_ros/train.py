@@ -121,16 +121,6 @@ def learning_rate(tc, step: int) -> float:
     return floor + (tc.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
-def wta_weight(tc, step: int) -> float:
-    """Weight of the winner-takes-all term at optimiser step ``step`` (0-based):
-    ``train.wta_weight``, decaying linearly to 0 over ``train.wta_decay_steps`` when that is
-    > 0 (the hypotheses are pulled apart early; the end of the training is Eq. 2 / 3 alone,
-    so the sigmas and weights settle under the paper's loss)."""
-    if tc.wta_decay_steps <= 0:
-        return float(tc.wta_weight)
-    return float(tc.wta_weight) * max(0.0, 1.0 - step / tc.wta_decay_steps)
-
-
 def training_threads(requested: int, num_workers: int) -> int:
     """Intra-op threads of the training process: ``requested`` if > 0, else one core per
     core not taken by a data worker (on a 2-core machine with one worker: 1). OpenMP threads
@@ -418,8 +408,6 @@ class Trainer:
             global_step = epoch * tc.steps_per_epoch + step
             for group in self.optimizer.param_groups:
                 group['lr'] = learning_rate(tc, global_step)
-            step_module = getattr(self.step_module, 'module', self.step_module)  # DDP
-            step_module.wta_weight = wta_weight(tc, global_step)
             value = self.train_step(batch, self.confidence_on)
             if not self.confidence_on:
                 self._update_warmup(value, global_step + 1)

@@ -46,12 +46,12 @@ def best_component_nll(r: torch.Tensor, means: torch.Tensor, sigmas: torch.Tenso
 
     Only the component that explains the ground truth best gets its gradient, whatever the
     mixture weights say. The MoG NLL alone gives identical components identical gradients, so
-    once the K hypotheses coincide they stay together (measured on every model trained with
-    Eq. 2/3 alone: all five means within centimetres of each other); this term pulls the
-    winner towards each sample and leaves the others where they are, so different
-    components specialise on different places (Rupprecht et al., ICCV 2017, "Learning in an
-    uncertain world"; Makansi et al., CVPR 2019, "Overcoming limitations of mixture density
-    networks"). Not in the paper.
+    once the K hypotheses coincide they stay together; this term moves only the winner
+    (Rupprecht et al., ICCV 2017, "Learning in an uncertain world"; Makansi et al., CVPR
+    2019, "Overcoming limitations of mixture density networks"). Not in the paper. With a
+    shared output head it did not part the components of the stairwell model: the queries'
+    features coincide, so the winner's gradient reaches the others through the shared
+    weights (issue 13 note; ``model.hypothesis_heads``).
     """
     return -component_log_probs(r, means, sigmas).max(dim=-1).values
 

@@ -136,16 +136,14 @@ class DecoderNetwork(_Normalized):
         ``-log(1 - beta)`` instead (confidence models with ``use_confidence`` only).
 
         ``wta_weight`` (``train.wta_weight``) > 0 adds that multiple of the winner-takes-all
-        term :func:`~mesh_mcl_ros.model.losses.best_component_nll` (on detached sigmas: only the
-        winner's mean moves) to every positive sample, which keeps the K hypotheses apart.
+        term :func:`~mesh_mcl_ros.model.losses.best_component_nll` to every positive sample
+        (off by default; see ``train.wta_weight``).
         """
         means, sigmas, log_w, beta_logit = self._params(
             self.encoder.forward_grouped(points, fps_idx, ball_idx))
         nll = mog_nll(gt, means, sigmas, log_w)
-        # sigmas detached: the term moves the winner's mean only; a version that also
-        # shrank its sigma made single components sharp and the MAP pick them
-        wta = wta_weight * best_component_nll(gt, means, sigmas.detach()) \
-            if wta_weight > 0 else torch.zeros_like(nll)
+        wta = wta_weight * best_component_nll(gt, means, sigmas) if wta_weight > 0 \
+            else torch.zeros_like(nll)
         if not self.confidence:
             return nll + wta
         if use_confidence:
