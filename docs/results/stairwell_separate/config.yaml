@@ -141,7 +141,6 @@ train:
   weight_decay: 0.01
   gate_loss: detached
   wta_weight: 0.0
-  wta_decay_steps: 0
 motion:
   trans_per_m: 0.1
   trans_per_s: 0.05
