@@ -583,14 +583,34 @@ def plot_learning_curve(history: list[dict], path: Path) -> None:
 LEGACY_MODEL_DEFAULTS = {'hypothesis_heads': 'shared'}
 
 
+#: Keys that checkpoints of an earlier version may hold and this version no longer has, with
+#: the value that meant "off": such a key is dropped when it holds that value (the run did
+#: not use it); any other value means the run used a removed option and cannot be resumed.
+REMOVED_KEYS = {('train', 'wta_decay_steps'): 0}
+
+
 def checkpoint_config(config: dict) -> dict:
     """A checkpoint's saved config dict with the model keys it predates filled in with
-    what they meant then (:data:`LEGACY_MODEL_DEFAULTS`), not with today's defaults."""
+    what they meant then (:data:`LEGACY_MODEL_DEFAULTS`), not with today's defaults, and the
+    keys removed since (:data:`REMOVED_KEYS`) dropped.
+
+    Raises:
+        ConfigError: the checkpoint used a removed option (a removed key off its "off" value).
+    """
     config = dict(config)
     model = dict(config.get('model') or {})
     for key, value in LEGACY_MODEL_DEFAULTS.items():
         model.setdefault(key, value)
     config['model'] = model
+    for (section, key), off in REMOVED_KEYS.items():
+        part = config.get(section)
+        if not isinstance(part, dict) or key not in part:
+            continue
+        if part[key] != off:
+            raise ConfigError(f'this checkpoint was trained with {section}.{key}={part[key]!r}, '
+                              'an option this version no longer has; resume it with the '
+                              'version that wrote it, or train anew')
+        config[section] = {k: v for k, v in part.items() if k != key}
     return config
 
 

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from mesh_mcl_ros import cli
+from mesh_mcl_ros.commands.inspect import format_report
 
 
 def test_inspect_a_world_reports_its_storeys_and_volume(capsys, tmp_path):
@@ -68,3 +69,28 @@ def test_inspect_with_closed_doors_shows_the_islands(shared_data, capsys):
     r = json.loads(capsys.readouterr().out)
     assert r['door_state'] == 'closed'
     assert r['walk_main_component_fraction'] < 0.8 and r['rooms']['reached'] < 7
+
+
+def test_inspect_tells_storeys_that_look_alike_from_those_that_do_not(capsys):
+    """The apartment's floors differ for nearly every pose; the site's two apartment floors
+    (the same units, one partition and a pillar apart) look the same from most places."""
+    assert cli.main(['inspect', 'apartment', '--json', '--no-plots']) == 0
+    (pair,) = json.loads(capsys.readouterr().out)['storey_likeness']
+    assert pair['storeys'] == [0, 1] and pair['poses'] == 300
+    assert pair['median_rays_apart'] > 0.3 and pair['poses_apart'] > 0.9
+    assert cli.main(['inspect', 'site', '--json', '--no-plots']) == 0
+    report = json.loads(capsys.readouterr().out)
+    pairs = {tuple(p['storeys']): p for p in report['storey_likeness']}
+    assert pairs[(1, 2)]['median_rays_apart'] < 0.01 and pairs[(0, 1)]['median_rays_apart'] > 0.5
+    text = format_report(report)
+    assert 'hint: storeys 1 / 2 look the same' in text and '0 / 1 look' not in text
+
+
+def test_rays_apart_counts_one_sided_returns_and_far_ranges():
+    import numpy as np
+
+    from mesh_mcl_ros.lidar.storey_likeness import rays_apart
+    a = np.array([[1.0, 2.0, np.inf, 4.0]])
+    b = np.array([[1.1, 2.5, np.inf, np.inf]])
+    assert rays_apart(a, b).tolist() == [0.5]
+    assert rays_apart(a, a).tolist() == [0.0]

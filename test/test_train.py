@@ -12,7 +12,7 @@ import torch.multiprocessing as mp
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.data import make_batch, Scene, SimulatedScans
-from mesh_mcl_ros.errors import ModelFileError
+from mesh_mcl_ros.errors import ConfigError, ModelFileError
 from mesh_mcl_ros.geometry import quat_from_yaw, rotation, yaw_of
 from mesh_mcl_ros.mesh.walls import direction_histogram
 from mesh_mcl_ros.model.observation import ObservationModel
@@ -271,6 +271,18 @@ def test_checkpoints_older_than_a_model_key_keep_what_it_meant_then():
     new.model.hypothesis_heads = 'separate'
     assert Config.from_dict(checkpoint_config(new.to_dict())).model.hypothesis_heads == \
         'separate'
+
+
+def test_checkpoints_with_a_removed_key_resume_only_if_it_was_off():
+    """A checkpoint written while train.wta_decay_steps existed (off: 0) must still load --
+    the FZK-Haus run could not be resumed for this -- and one that used it must be refused."""
+    old = Config().to_dict()
+    old['train']['wta_decay_steps'] = 0
+    cfg = Config.from_dict(checkpoint_config(old))
+    assert cfg.to_dict() == Config().to_dict()
+    old['train']['wta_decay_steps'] = 500
+    with pytest.raises(ConfigError, match='wta_decay_steps=500'):
+        checkpoint_config(old)
 
 
 def test_foreign_or_corrupt_checkpoints_are_refused(tmp_path):

@@ -4,8 +4,10 @@ Prints the mesh size and bounds, the storeys with their floor area (floor points
 ``floors.grid_spacing_m`` cell), the navigable volume V (the uniform density 1/V of the
 confidence loss), the walk graph (``trajectories.NavGraph``: its components, the share of the
 walkable floor in the largest, which storeys and -- for IFC files, from the ``IfcSpace``
-solids -- which rooms that reaches), and for IFC files the classes merged with their triangle
-counts, the classes left out (``mesh.ifc_exclude``) with their element counts and the doors.
+solids -- which rooms that reaches), how alike the storeys look to the LiDAR
+(:mod:`mesh_mcl_ros.lidar.storey_likeness`: noise-free scans at the same x, y and yaw on two
+storeys, compared), and for IFC files the classes merged with their triangle counts, the
+classes left out (``mesh.ifc_exclude``) with their element counts and the doors.
 Writes one floor plan per storey (``--out``) with the walk graph drawn on it: the check to run
 before spending an hour on training a model for the building.
 """
@@ -28,6 +30,11 @@ log = logging.getLogger(__name__)
 #: Below this share of the walkable floor in the largest walk component, the report says why
 #: walks may miss parts of the building.
 LOW_MAIN_FRACTION = 0.9
+#: Below this median share of rays apart, two storeys count as alike to the LiDAR and the
+#: report says what that means for localization.
+ALIKE_RAYS_APART = 0.01
+#: Seed of the poses of the storey comparison (the report is the same on every run).
+LIKENESS_SEED = 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def inspect_building(target: str, cfg: Config, plots_dir: str | Path | None = None) -> dict:
     """The report of ``run`` as a dict (metres, square metres, cubic metres, seconds); with
     ``plots_dir``, also writes the floor plans there (``floor_plans`` lists them)."""
+    from mesh_mcl_ros.lidar.storey_likeness import storey_likeness
     from mesh_mcl_ros.mesh import Building
     from mesh_mcl_ros.mesh.ifc import (DOOR_COUNT_KEY, IFC_CLASSES_KEY, IFC_EXCLUDED_KEY,
                                        rooms_of_points, SPACES_KEY)
@@ -100,6 +108,8 @@ def inspect_building(target: str, cfg: Config, plots_dir: str | Path | None = No
         'walk_main_component_fraction': round(len(graph.main) / max(walkable, 1), 4),
         'walk_storeys_reached': len(main_storeys),
         'rooms': rooms,
+        'storey_likeness': storey_likeness(building.mesh_map, building.floor_points, heights,
+                                           cfg, np.random.default_rng(LIKENESS_SEED)),
         'ifc_classes': dict(mesh.metadata.get(IFC_CLASSES_KEY, {})),
         'ifc_excluded': dict(mesh.metadata.get(IFC_EXCLUDED_KEY, {})),
         'load_s': round(t_load, 2),
@@ -157,6 +167,22 @@ def format_report(r: dict) -> str:
         lines.append('  hint: walks (evaluation, demo, simulate-bag) stay in the largest '
                      'component; closed doors (mesh.ifc_doors), gaps wider than 0.2 m or steps '
                      'higher than 0.25 m split the floor; see the floor plans')
+    alike = []
+    for pair in r['storey_likeness']:
+        i, j = pair['storeys']
+        if not pair['poses']:
+            lines.append(f'  storeys {i} / {j}: no common floor to compare scans on')
+            continue
+        lines.append(f'  storeys {i} / {j}: scans at the same x, y, yaw differ in '
+                     f'{100 * pair["median_rays_apart"]:.1f} % of their rays (median of '
+                     f'{pair["poses"]} poses), {100 * pair["poses_apart"]:.0f} % of the poses '
+                     'in more than 5 %')
+        if pair['median_rays_apart'] < ALIKE_RAYS_APART:
+            alike.append(f'{i} / {j}')
+    if alike:
+        lines.append(f'  hint: storeys {", ".join(alike)} look the same to the LiDAR from most '
+                     'places; no single scan tells them apart, so expect estimates on the '
+                     'wrong storey until the walk passes a place where they differ')
     lines.append(f'  doors: {r["doors"]} ({r["door_state"]} in the map)')
     if r['ifc_classes']:
         lines.append('  IFC classes read (triangles): ' + ', '.join(

@@ -7,8 +7,9 @@ a few percent of the paper's figures; ``test/test_worlds.py`` keeps them within 
 
 * ``hall`` - Hilti 2022 exp06: one storey, one large open area with pillars and few partitions.
 * ``apartment`` - GrandTour CON-3: two storeys of small rooms off a corridor, one stair.
-* ``stairwell`` - three bare storeys around a U-stair wrapped round an elevator shaft; every
-  floor the same except a niche, strongly self-similar.
+* ``stairwell`` - three bare storeys around a U-stair wrapped round an elevator shaft; the same
+  rooms on every floor, strongly self-similar: only the doors (cut a few decimetres apart from
+  floor to floor) and a niche tell the storeys apart.
 * ``site`` - Aesch: three storeys, an open ground floor and two upper floors with near-identical
   apartment layouts, two stair cores and an elevator.
 """
@@ -109,8 +110,16 @@ def build_apartment(rng: np.random.Generator) -> trimesh.Trimesh:
 
 # ---------------------------------------------------------------------- stairwell
 def build_stairwell(rng: np.random.Generator) -> trimesh.Trimesh:
-    """Three identical bare storeys, 20 m x 16 m: a lobby around a U-stair whose eye holds an
-    elevator shaft, rooms to the west, east and south. Only a niche moves between floors."""
+    """Three bare storeys, 20 m x 16 m: a lobby around a U-stair whose eye holds an elevator
+    shaft, rooms to the west, east and south, the same on every floor.
+
+    Each floor's doors get their own jitter (``JITTER_M``) and a niche moves along the south
+    wall. Until December 2026 every floor had the same doors: scans at the same (x, y, yaw) on
+    two storeys were then identical for the median pose (noise-free, 0 % of the rays more than
+    0.2 m apart; 7-9 % of poses with more than 5 % of the rays apart), the storey unobservable
+    from almost everywhere -- a harder world than the paper's real stairwell, where the same
+    method reaches 0.73. With per-floor doors the median pose has 2-3 % of its rays apart (30-35 %
+    of poses more than 5 %; the apartment's two storeys: 50 %, 97 %). Issue 13 note."""
     plan = Plan('stairwell', storeys=3)
     rect = (0.0, 0.0, 20.0, 16.0)
     t = WALL_THICKNESS_M / 2
@@ -124,18 +133,16 @@ def build_stairwell(rng: np.random.Generator) -> trimesh.Trimesh:
     plan.shaft(shaft)
     plan.stair(origin, 0, '+y', turn='right', guard_top=False, eye=shaft_w)
     plan.stair(origin, 1, '+y', turn='right', guard_top=True, eye=shaft_w)
-    doors_ew = [2.0, 6.0]
-    door_seed = int(rng.integers(1 << 31))
     niche_x = [float(rng.uniform(1.0, 3.0)) for _ in range(plan.storeys)]
     for level in range(plan.storeys):
         plan.wall((foot[0] - t, origin[1]), (foot[0] - t, rect[3]), level)
         plan.wall((foot[2] + t, origin[1]), (foot[2] + t, rect[3]), level)
-        plan.wall((5.0, 7.5), (5.0, rect[3]), level, doors_ew, kind='partition')
-        plan.wall((15.0, 7.5), (15.0, rect[3]), level, doors_ew, kind='partition')
+        for x in (5.0, 15.0):
+            plan.wall((x, 7.5), (x, rect[3]), level, [2.0 + _jit(rng), 6.0 + _jit(rng)],
+                      kind='partition')
         plan.wall((0.0, 11.5), (5.0, 11.5), level, kind='partition')
         plan.wall((15.0, 11.5), (20.0, 11.5), level, kind='partition')
-        _rooms_row(plan, level, [0.0, 5.0, 10.0, 15.0, 20.0], 7.5, 0.0,
-                   np.random.default_rng(door_seed))   # same doors on every floor
+        _rooms_row(plan, level, [0.0, 5.0, 10.0, 15.0, 20.0], 7.5, 0.0, rng)
         plan.niche((niche_x[level] + 0.2, 0.125, niche_x[level] + 2.2, 0.525), level,
                    center=1.0, width=1.0)
     return plan.build()
