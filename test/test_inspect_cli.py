@@ -71,19 +71,33 @@ def test_inspect_with_closed_doors_shows_the_islands(shared_data, capsys):
     assert r['walk_main_component_fraction'] < 0.8 and r['rooms']['reached'] < 7
 
 
-def test_inspect_tells_storeys_that_look_alike_from_those_that_do_not(capsys):
-    """The apartment's floors differ for nearly every pose; the site's two apartment floors
-    (the same units, one partition and a pillar apart) look the same from most places."""
+def test_inspect_tells_storeys_that_look_alike_from_those_that_do_not(capsys, tmp_path):
+    """Two copies of one room stacked look the same from every pose; the apartment's floors
+    differ for nearly every pose; the site's two apartment floors (the same walls, doors a few
+    decimetres apart) only from some."""
+    import trimesh
+    from meshes import l_room
+    upper = l_room()
+    upper.apply_translation((0.0, 0.0, 3.2))
+    twin = tmp_path / 'twin.ply'
+    trimesh.util.concatenate([l_room(), upper]).export(twin)
+    assert cli.main(['inspect', str(twin), '--json', '--no-plots',
+                     '--set', 'floors.check_normals=false']) == 0   # boxes face outward
+    report = json.loads(capsys.readouterr().out)
+    (pair,) = report['storey_likeness']
+    assert pair['poses'] > 100 and pair['median_rays_apart'] == 0 and pair['poses_apart'] == 0
+    assert 'hint: storeys 0 / 1 look the same' in format_report(report)
+
     assert cli.main(['inspect', 'apartment', '--json', '--no-plots']) == 0
-    (pair,) = json.loads(capsys.readouterr().out)['storey_likeness']
+    report = json.loads(capsys.readouterr().out)
+    (pair,) = report['storey_likeness']
     assert pair['storeys'] == [0, 1] and pair['poses'] == 300
     assert pair['median_rays_apart'] > 0.3 and pair['poses_apart'] > 0.9
+    assert 'look the same' not in format_report(report)
     assert cli.main(['inspect', 'site', '--json', '--no-plots']) == 0
-    report = json.loads(capsys.readouterr().out)
-    pairs = {tuple(p['storeys']): p for p in report['storey_likeness']}
-    assert pairs[(1, 2)]['median_rays_apart'] < 0.01 and pairs[(0, 1)]['median_rays_apart'] > 0.5
-    text = format_report(report)
-    assert 'hint: storeys 1 / 2 look the same' in text and '0 / 1 look' not in text
+    pairs = {tuple(p['storeys']): p for p in json.loads(capsys.readouterr().out)['storey_likeness']}
+    assert 0.01 < pairs[(1, 2)]['median_rays_apart'] < 0.05
+    assert pairs[(0, 1)]['median_rays_apart'] > 0.5
 
 
 def test_rays_apart_counts_one_sided_returns_and_far_ranges():

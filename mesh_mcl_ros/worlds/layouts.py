@@ -167,7 +167,13 @@ def _unit(plan: Plan, level: int, x0: float, x1: float, y_corr: float, y_ext: fl
 def build_site(rng: np.random.Generator) -> trimesh.Trimesh:
     """Three storeys, 38 m x 29 m: an open ground floor (pillar grid, site office, store)
     and two apartment floors with near-identical layouts off a central corridor; a stair core
-    at each end of the north facade, an elevator shaft beside the west one."""
+    at each end of the north facade, an elevator shaft beside the west one.
+
+    The two apartment floors have the same walls; their doors are cut a few decimetres apart
+    (until December 2026 they were the same too, and scans at the same x, y, yaw on floors 1
+    and 2 were identical for the median pose). Now the median pose has 1.7 % of its rays apart
+    and 19 % of the poses more than 5 % (``mesh-mcl inspect site``): still the most alike pair
+    of storeys of the four worlds, as Aesch is the paper's most self-similar dataset."""
     plan = Plan('site', storeys=3)
     rect = (0.0, 0.0, 38.0, 29.0)
     t = WALL_THICKNESS_M / 2
@@ -197,14 +203,14 @@ def build_site(rng: np.random.Generator) -> trimesh.Trimesh:
     plan.wall((6.0, 5.0), (6.0, 0.0), 0, kind='partition')
     plan.wall((13.0 + _jit(rng), 11.0), (19.0, 11.0), 0, kind='partition')
     plan.niche((12.0, 0.125, 17.0, 0.525), 0, center=2.5 + _jit(rng), width=1.5)
-    # floors 1 and 2: the same units from the same generator state; floor 2 differs by one
-    # partition and a pillar
+    # floors 1 and 2: the same units (the same walls); each floor's doors are cut a few
+    # decimetres apart (their own generator), and floor 2 has one more partition and a pillar
     unit_seed = int(rng.integers(1 << 31))
     corridor = (12.5, 15.0)
     south = (0.0, 9.5, 19.0, 28.5, 38.0)
     north = (6.0, 14.5, 23.5, 32.0)
     for level in (1, 2):
-        urng = np.random.default_rng(unit_seed)
+        urng = np.random.default_rng([unit_seed, level])
         for x0, x1 in zip(south[:-1], south[1:]):
             _unit(plan, level, x0, x1, corridor[0], 0.0, urng)
         for x0, x1 in zip(north[:-1], north[1:]):
