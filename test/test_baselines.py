@@ -182,6 +182,37 @@ def test_factory_builds_baselines_that_localize_in_the_building(small_building):
     assert np.all((mog.means[:, :2] >= floor_xy.min(0)) & (mog.means[:, :2] <= floor_xy.max(0)))
 
 
+def test_database_redraws_a_pose_that_sees_nothing_in_range(small_building):
+    """A sampled floor point inside a small closed element (BIM models have them: shafts,
+    cupboards) sees every surface nearer than preprocess.min_range_m; the database draws that
+    pose anew instead of failing (the FZK-Haus evaluation stopped at such a pose)."""
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    building, cfg = small_building
+    inside, redraw = [3.3, 6.8, 1.0], [2.0, 2.0, 0.7]       # in the 0.6 m pillar / the room
+
+    class Sampler:
+        calls = 0
+
+        def sample(self, n, rng):
+            Sampler.calls += 1
+            pos = [[1.5, 1.5, 0.7], inside, [8.0, 7.0, 0.7], [12.0, 4.0, 0.7]][:n] \
+                if Sampler.calls == 1 else [redraw] * n
+            return np.array([geometry.make_pose(p, geometry.quat_from_yaw(0.0)) for p in pos])
+
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    with pytest.raises(InputError):
+        sim.scan(geometry.make_pose(inside, geometry.quat_from_yaw(0.0)), np.random.default_rng(0),
+                 cfg.preprocess)
+    cfg.eval.scancontext_db_size = 4
+    db = ScanContextBaseline.build(Sampler(), sim, cfg.preprocess, cfg.eval,
+                                   np.random.default_rng(0), progress=False)
+    assert len(db) == 4 and Sampler.calls == 2
+    np.testing.assert_allclose(db.positions[1], redraw)
+    kept = [[1.5, 1.5, 0.7], [8.0, 7.0, 0.7], [12.0, 4.0, 0.7]]
+    np.testing.assert_allclose(db.positions[[0, 2, 3]], kept)
+
+
 def test_factory_rejects_bad_requests():
     cfg = Config()
     with pytest.raises(ConfigError, match='unknown observation source'):

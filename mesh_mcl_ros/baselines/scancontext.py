@@ -30,6 +30,7 @@ original's 80 m would leave 3/4 of the rings empty indoors). Everything is an ``
 from __future__ import annotations
 
 from dataclasses import dataclass
+import logging
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -39,8 +40,28 @@ from mesh_mcl_ros.config import EvalConfig, PreprocessConfig
 from mesh_mcl_ros.errors import ConfigError, InputError
 from mesh_mcl_ros.model.mog import MoG
 
+log = logging.getLogger(__name__)
+
 #: Scans simulated per ray-casting call while the database is built.
 DB_BATCH = 32
+#: Times a database pose that sees nothing within the range limits is redrawn (a pose inside
+#: a small closed element of a BIM model, e.g. a shaft or a cupboard, sees every surface
+#: closer than ``preprocess.min_range_m``).
+MAX_REDRAWS = 10
+
+
+def _scan_redrawing(pose: np.ndarray, sampler, simulator, pre: PreprocessConfig,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(pose, scan, redraws)``: the scan of ``pose``, or of a pose drawn anew while the
+    scan has no return in range (at most :data:`MAX_REDRAWS` times, then the error)."""
+    for tries in range(MAX_REDRAWS + 1):
+        try:
+            return pose, simulator.scan(pose, rng, pre), tries
+        except InputError:
+            if tries == MAX_REDRAWS:
+                raise
+            pose = sampler.sample(1, rng)[0]
+    raise AssertionError('unreachable')
 
 
 @dataclass(frozen=True)
@@ -190,13 +211,25 @@ class ScanContextBaseline:
             raise ConfigError(f'eval.scancontext_db_size must be >= 1, got {n}')
         poses = sampler.sample(n, rng)
         desc = np.empty((n, params.rings, params.sectors))
+        redrawn = 0
         with tqdm(total=n, desc='scancontext database', unit='scan',
                   disable=not progress) as bar:
             for start in range(0, n, DB_BATCH):
-                batch = simulator.scan_batch(poses[start:start + DB_BATCH], rng, pre)
+                chunk = poses[start:start + DB_BATCH]
+                try:
+                    batch = simulator.scan_batch(chunk, rng, pre)
+                except InputError:    # a pose that sees nothing in range: redraw just it
+                    batch = []
+                    for i in range(len(chunk)):
+                        chunk[i], scan, tries = _scan_redrawing(chunk[i], sampler, simulator,
+                                                                pre, rng)
+                        batch.append(scan)
+                        redrawn += tries
                 for i, scan in enumerate(batch):
                     desc[start + i] = scan_context(scan, params)
                 bar.update(len(batch))
+        if redrawn:
+            log.info('scancontext database: %d pose(s) redrawn (no return in range)', redrawn)
         return cls(poses[:, :3], desc, params)
 
     def __len__(self) -> int:
