@@ -39,7 +39,7 @@ def test_page_has_paper_and_our_rows(tmp_path):
     assert '| **ours (hall)** | Transformer Decoder w/ Confidence Pred. | 0.90 | 0.80 | 0.61 |' \
         in text
     assert '+ map likelihood + registration | 0.90 / 0.90 | 0.80 / 0.80 | 0.97 / 0.61' in text
-    assert '| hall | 0.61 | 0.97 | 0.95 | 0.91 (Hilti) | – / – |' in text   # the summary
+    assert '| hall | light | 0.61 | 0.97 | 0.95 | 0.91 (Hilti) | – / – |' in text   # summary
     assert '| hall | 50 |' in text and '600 steps' in text
     assert 'mesh-mcl evaluate --world hall --model m.pt' in text
     assert 'with / without injection): Transformer Decoder w/ Confidence Pred. 1.00 / 0.20' \
@@ -49,3 +49,13 @@ def test_page_has_paper_and_our_rows(tmp_path):
 def test_missing_results_is_an_error(tmp_path, capsys):
     assert results_page.main(['--run', f'x={tmp_path}', '--out', str(tmp_path / 'p.md')]) == 1
     assert 'no results.json' in capsys.readouterr().err
+
+
+def test_the_bar_shows_only_for_the_as_built_variant_it_is_set_for(tmp_path):
+    d = _results(tmp_path)
+    r = json.loads((d / 'results.json').read_text())
+    r['meta']['as_built'] = 'heavy'
+    (d / 'results.json').write_text(json.dumps(r))
+    out = tmp_path / 'page.md'
+    assert results_page.main(['--run', f'hall (heavy)={d}', '--out', str(out)]) == 0
+    assert '| hall (heavy) | heavy | 0.61 | 0.97 | – | 0.91 (Hilti) |' in out.read_text()

@@ -86,24 +86,28 @@ PAPER_TABLE2 = {
 RADII = ('4', '2', '1', '0.5')
 #: The project's bar (issue 13) on the confidence decoder's MCL Continuous Recall@1 m.
 BARS = {'hall': 0.95, 'apartment': 0.90, 'stairwell': 0.85, 'site': 0.70, 'fzk_haus': 0.90}
+#: The as-built variant the bars are set for (issue 13); other variants show no bar.
+BARS_AS_BUILT = 'light'
 
 
 def summary(runs: dict[str, dict]) -> list[str]:
     """The headline table: the confidence decoder's MCL Continuous Recall@1 m per world, with
     the paper's filter and in map mode, next to the bar and the paper."""
-    out = ['| world | paper filter | map mode + registration | bar | paper (dataset) | '
+    out = ['| world | as-built | paper filter | map mode + registration | bar | paper (dataset) | '
            'ScanContext++ / Diffusion (paper filter) | right storey (paper filter / map) |',
-           '|---|---:|---:|---:|---:|---:|---:|']
+           '|---|---|---:|---:|---:|---:|---:|---:|']
     for name, r in runs.items():
         world = r['meta'].get('world') or name
+        as_built = r['meta'].get('as_built')
+        bar = BARS.get(name, BARS.get(world)) if as_built == BARS_AS_BUILT else None
         cont = r['mcl']['continuous']
         get = (lambda m: _f(cont[m]['recall@1']) if m in cont else '–')
         # one storey, or an evaluation older than the key: no column value
         storey = (lambda m: _f(cont[m].get(RIGHT_STOREY_KEY)) if m in cont else '–')
         dataset = PAPER_DATASET.get(world)
         paper = PAPER_TABLE2.get(dataset, {}).get('decoder_conf')
-        out.append(f'| {name} | {get("decoder_conf")} | {get("decoder_conf+map")} | '
-                   f'{_f(BARS.get(name, BARS.get(world)))} | '
+        out.append(f'| {name} | {as_built or "none"} | {get("decoder_conf")} | '
+                   f'{get("decoder_conf+map")} | {_f(bar)} | '
                    + (f'{_f(paper[2][0])} ({dataset})' if paper else '–')
                    + f' | {get("scancontext")} / {get("diffusion")} | '
                    + f'{storey("decoder_conf")} / {storey("decoder_conf+map")} |')
