@@ -95,7 +95,8 @@ def test_inspect_tells_storeys_that_look_alike_from_those_that_do_not(capsys, tm
     assert pair['median_rays_apart'] > 0.3 and pair['poses_apart'] > 0.9
     assert 'look the same' not in format_report(report)
     assert cli.main(['inspect', 'site', '--json', '--no-plots']) == 0
-    pairs = {tuple(p['storeys']): p for p in json.loads(capsys.readouterr().out)['storey_likeness']}
+    likeness = json.loads(capsys.readouterr().out)['storey_likeness']
+    pairs = {tuple(p['storeys']): p for p in likeness}
     assert 0.01 < pairs[(1, 2)]['median_rays_apart'] < 0.05
     assert pairs[(0, 1)]['median_rays_apart'] > 0.5
 
