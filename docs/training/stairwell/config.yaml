@@ -87,6 +87,7 @@ model:
   dim_feedforward: 256
   dropout: 0.1
   num_hypotheses: 5
+  hypothesis_heads: shared
   sigma_min_m: 0.05
   diffusion_steps: 50
   global_xyz_scale_m: 10.0
@@ -139,6 +140,7 @@ train:
   warmup_steps: 200
   weight_decay: 0.01
   gate_loss: detached
+  wta_weight: 0.0
 motion:
   trans_per_m: 0.1
   trans_per_s: 0.05
