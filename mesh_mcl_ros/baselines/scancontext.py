@@ -54,14 +54,15 @@ def _scan_redrawing(pose: np.ndarray, sampler, simulator, pre: PreprocessConfig,
                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
     """``(pose, scan, redraws)``: the scan of ``pose``, or of a pose drawn anew while the
     scan has no return in range (at most :data:`MAX_REDRAWS` times, then the error)."""
-    for tries in range(MAX_REDRAWS + 1):
+    tries = 0
+    while True:
         try:
             return pose, simulator.scan(pose, rng, pre), tries
         except InputError:
             if tries == MAX_REDRAWS:
                 raise
+            tries += 1
             pose = sampler.sample(1, rng)[0]
-    raise AssertionError('unreachable')
 
 
 @dataclass(frozen=True)
@@ -215,7 +216,7 @@ class ScanContextBaseline:
         with tqdm(total=n, desc='scancontext database', unit='scan',
                   disable=not progress) as bar:
             for start in range(0, n, DB_BATCH):
-                chunk = poses[start:start + DB_BATCH]
+                chunk = poses[start:start + DB_BATCH]   # a view: a redrawn pose lands in poses
                 try:
                     batch = simulator.scan_batch(chunk, rng, pre)
                 except InputError:    # a pose that sees nothing in range: redraw just it

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.geometry import make_pose, quat_from_yaw
 from mesh_mcl_ros.lidar.patterns import get_pattern
 from mesh_mcl_ros.lidar.simulate import LidarSimulator
 
@@ -29,6 +30,9 @@ RANGE_APART_M = 0.2
 #: A floor point of the other storey within this horizontal distance (m) makes the (x, y)
 #: standable on both (about the floor grid spacing, 0.1 m, with margin).
 SAME_XY_M = 0.08
+#: Floor points within this height (m) of their storey's z are on the level (stairs and
+#: ramps, further off, are not compared).
+ON_LEVEL_M = 0.05
 #: Poses drawn per pair of storeys.
 NUM_POSES = 300
 #: A pose whose rays differ in more than this share counts as "apart" in ``poses_apart``.
@@ -60,7 +64,7 @@ def storey_likeness(mesh_map, floor_points: np.ndarray, heights: np.ndarray, cfg
     if len(heights) < 2:
         return []
     storey = np.argmin(np.abs(pts[:, 2:3] - heights[None]), axis=1)
-    on_level = np.abs(pts[:, 2] - heights[storey]) < 0.05      # not on stairs or ramps
+    on_level = np.abs(pts[:, 2] - heights[storey]) < ON_LEVEL_M   # not on stairs or ramps
     trees = [cKDTree(pts[on_level & (storey == k), :2]) for k in range(len(heights))]
     noise = dataclasses.replace(cfg.noise, range_sigma_m=0.0, direction_sigma_deg=0.0,
                                 dropout_prob=0.0)
@@ -78,14 +82,11 @@ def storey_likeness(mesh_map, floor_points: np.ndarray, heights: np.ndarray, cfg
                    'poses_apart': None}
             if len(xy) >= MIN_COMMON_POINTS:
                 pick = xy[rng.choice(len(xy), size=min(num_poses, len(xy)), replace=False)]
-                yaw = rng.uniform(-np.pi, np.pi, size=len(pick))
-                quat = np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2),
-                                 np.cos(yaw / 2)], axis=1)
+                quat = quat_from_yaw(rng.uniform(-np.pi, np.pi, size=len(pick)))
                 scans = []
                 for k in (i, j):
-                    pos = np.column_stack([pick, np.full(len(pick),
-                                                         heights[k] + cfg.poses.height_mean_m)])
-                    scans.append(sim.ranges(np.concatenate([pos, quat], axis=1), rng))
+                    z = np.full(len(pick), heights[k] + cfg.poses.height_mean_m)
+                    scans.append(sim.ranges(make_pose(np.column_stack([pick, z]), quat), rng))
                 share = rays_apart(*scans)
                 row.update(poses=int(len(pick)),
                            median_rays_apart=round(float(np.median(share)), 4),
