@@ -391,3 +391,32 @@ def test_training_curves_plot_compares_runs_over_wall_clock(tmp_path):
     assert out.stat().st_size > 10_000
     with pytest.raises(SystemExit):
         main(['--run', 'no-equals-sign', '--out', str(out)])
+
+
+def test_diffusion_head_trains_on_the_cpu_recipe_and_exports(tmp_path):
+    # The paper's diffusion baseline (Sec. IV-B), trained with the shipped recipe (cached
+    # scans, map-aligned heading): the trainer must call its loss like the decoder's.
+    # (a denoiser needs more steps than the decoder: 200 leave it at 2.7 m, 750 below 1 m)
+    cfg = tiny_config(steps_per_epoch=250, epochs=3, precision='auto', val_size=16,
+                      cache_size=400, confidence_warmup_steps=50)
+    cfg.model.sa_npoints = [128, 64, 32]
+    cfg.model.head = 'diffusion'
+    cfg.model.confidence = False
+    cfg.heading.mode = 'walls'
+    src = BoxRoomSource(random_yaw=True)
+    result = Trainer(cfg, tmp_path, src, progress=False).run()
+    losses = [row['train_loss'] for row in result.history]
+    assert losses[-1] < 0.5 * losses[0], losses
+    assert result.history[-1]['confidence_loss'] == 0   # no gate, no wrong-heading negatives
+    scene = src.build()
+    rng = np.random.default_rng(9)
+    poses = scene.sample_poses(24, rng)
+    scans = list(scene.simulate(poses, rng))
+    truth = [np.array([yaw_of(p[3:])]) for p in poses]
+    model = ObservationModel.load(tmp_path / 'model.pt', mesh_fingerprint=src.fingerprint,
+                                  mesh_map=box_room_map())
+    assert model.head == 'diffusion'
+    mogs = model.predict_batch(scans, truth)
+    err = np.array([np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(mogs, poses)])
+    # guessing the room centre gives about 1.6 m
+    assert np.mean(err) < 1.2, err

@@ -178,9 +178,10 @@ class DiffusionNetwork(_Normalized):
                      ball_idx: List[torch.Tensor], gt: torch.Tensor,
                      volume_m3: float, use_confidence: bool = True,
                      negative: Optional[torch.Tensor] = None,
-                     detach_gate: bool = False) -> torch.Tensor:
-        """Per-sample epsilon-MSE ``(B,)``; ``gt (B, 3)`` metres (``volume_m3`` and
-        ``use_confidence``, ``negative``, ``detach_gate`` unused)."""
+                     detach_gate: bool = False, wta_weight: float = 0.0) -> torch.Tensor:
+        """Per-sample epsilon-MSE ``(B,)``; ``gt (B, 3)`` metres (``volume_m3``,
+        ``use_confidence``, ``negative``, ``detach_gate`` and ``wta_weight`` unused: the
+        same signature as :meth:`DecoderNetwork.loss_grouped`, which the trainer calls)."""
         emb = self.encoder.forward_grouped(points, fps_idx, ball_idx)
         return self.head.loss(emb, self.to_normalized(gt))
 
