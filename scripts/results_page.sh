@@ -7,12 +7,14 @@ cd "$(dirname "$0")/.."
     --run "apartment (heavy as-built)=docs/results/apartment_heavy" \
     --run fzk_haus=docs/results/fzk_haus \
     --run stairwell=docs/results/stairwell \
+    --run site=docs/results/site \
     --run "stairwell (identical storeys, cf7e114)=docs/results/stairwell_identical_storeys" \
     --run "stairwell (identical storeys, cf7e114), separate heads=docs/results/stairwell_separate" \
     --train "hall, decoder_conf=docs/training/hall/train_log.csv" \
     --train "apartment, decoder_conf (shipped)=docs/training/apartment/train_log.csv" \
     --train "FZK-Haus (IFC), decoder_conf=docs/training/fzk_haus/train_log.csv" \
     --train "stairwell, decoder_conf=docs/training/stairwell/train_log.csv" \
+    --train "site, decoder_conf=docs/training/site/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf=docs/training/stairwell_identical_storeys/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf, separate heads (ablation)=docs/training/stairwell_separate/train_log.csv" \
     --link "hall=![recall curves](hall/recall_curves.png) ![beta](hall/beta_error_decoder_conf.png) ![particles](hall/particles_storey0.png)" \
@@ -22,4 +24,5 @@ cd "$(dirname "$0")/.."
     --link "stairwell (identical storeys, cf7e114)=The stairwell world as it was up to commit cf7e114, every floor with the same doors (scans on two storeys identical for the median pose); the world now cuts each floor's doors apart, the row above is the model retrained on it. Regenerate after \`git checkout cf7e114\`. ![recall curves](stairwell_identical_storeys/recall_curves.png) ![beta](stairwell_identical_storeys/beta_error_decoder_conf.png) ![particles](stairwell_identical_storeys/particles_storey1.png)" \
     --link "stairwell=Each floor's doors cut a few decimetres apart (median pose: 2-3 % of the rays differ between storeys, \`mesh-mcl inspect stairwell\`); the recipe unchanged, see [docs/training/stairwell](../training/stairwell/). ![recall curves](stairwell/recall_curves.png) ![beta](stairwell/beta_error_decoder_conf.png) ![particles](stairwell/particles_storey1.png)" \
     --link "stairwell (identical storeys, cf7e114), separate heads=![recall curves](stairwell_separate/recall_curves.png) ![particles](stairwell_separate/particles_storey1.png) -- the old world (regenerate after \`git checkout cf7e114\`), the shipped recipe with model.hypothesis_heads=separate, see [docs/training/stairwell_separate](../training/stairwell_separate/)" \
+    --link "site=Three storeys, 9,102 m^3 (Aesch: 9,719); floors 1 and 2 from the same generator (1.7 % of rays apart, \`mesh-mcl inspect site\`). The model is undertrained: the same 10,000 steps as the 7x smaller apartment, validation Recall@1 m 0.08 and still rising, see [docs/training/site](../training/site/). The jump of the map-mode curve at 3 m is the storey height: position right, storey wrong. ![recall curves](site/recall_curves.png) ![beta](site/beta_error_decoder_conf.png) ![particles](site/particles_storey1.png)" \
     --out docs/results/README.md

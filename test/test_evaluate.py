@@ -24,6 +24,7 @@ from mesh_mcl_ros.evaluation.report import write_outputs, write_plots
 from mesh_mcl_ros.evaluation.sequences import storey_of
 from mesh_mcl_ros.mesh import Building
 from mesh_mcl_ros.model import MoG
+from mesh_mcl_ros.plots.eval_plots import curve_styles, plot_recall_curves
 
 METRIC_KEYS = ['recall@4', 'recall@2', 'recall@1', 'recall@0.5', 'recall@0.25', 'recall@0.1',
                'mean_error_m']
@@ -297,3 +298,20 @@ def test_map_rows_are_registered_and_report_heading(setup):
     assert out['decoder_conf+map']['median_yaw_error_deg'] < 1.0
     for row in out.values():
         assert 0.0 <= row['median_yaw_error_deg'] <= row['p90_yaw_error_deg'] <= 180.0
+
+
+def test_recall_curves_keep_one_colour_per_method_and_leave_the_curves_uncovered(tmp_path):
+    # place recognition has fewer methods than the MCL panels: a method keeps its colour
+    panels = {'place recognition': {'random': np.ones(3), 'decoder_conf': np.zeros(3)},
+              'MCL': {'random': np.ones(3), 'scancontext': np.ones(3),
+                      'decoder_conf': np.zeros(3)}}
+    methods, colours, styles = curve_styles(panels)
+    assert methods == ['random', 'decoder_conf', 'scancontext']
+    assert len(set(colours.values())) == 3 and set(styles.values()) == {'-'}
+    many = {'p': {f'm{i}': np.zeros(1) for i in range(12)}}
+    _, c, st = curve_styles(many)
+    assert c['m10'] == c['m0'] and st['m10'] == '--' and st['m0'] == '-'
+    path = plot_recall_curves(tmp_path / 'r.png', panels)
+    w, h = Image.open(path).size
+    # the shared legend adds a strip under the panels
+    assert h > 0.8 * w / 2 * 1.05

@@ -243,7 +243,10 @@ LIMITATIONS = '''\
 - Odometry is the paper's: ground-truth increments plus Gaussian noise.
 - Training is the CPU recipe (an hour on 2 cores, heading-canonical network, cached scans),
   not the paper's 10-30 GPU-hours; the paper's rows come from its recipe on real data.
-- One seed (1) is reported; the filter's map-mode settings were chosen on seed 2.'''
+- One seed (1) is reported; the filter's map-mode settings were chosen on seed 2. Five walks
+  are a small sample where the building is ambiguous: the stairwell's map-mode Continuous
+  Recall@1 m is 0.49 on seed 1 and 0.70 on seed 2 (two of five walks search for 75-90 steps
+  before their first fix), so differences of a few hundredths between rows mean little.'''
 
 
 def main(argv: list[str] | None = None) -> int:

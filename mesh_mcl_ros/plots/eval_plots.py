@@ -25,6 +25,8 @@ PANEL_IN = 5.0
 CURVE_MAX_RADIUS_M = 6.0
 #: ... in this many samples.
 CURVE_SAMPLES = 121
+#: Height (inches) of one row of the recall curves' shared legend, under the panels.
+LEGEND_ROW_IN = 0.25
 #: Marker sizes (points^2) of queries and particles.
 QUERY_SIZE = 14.0
 PARTICLE_SIZE = 2.0
@@ -98,18 +100,36 @@ def recall_curve(errors: np.ndarray, radii: np.ndarray) -> np.ndarray:
     return np.searchsorted(e, np.asarray(radii, float), side='right') / len(e)
 
 
+def curve_styles(panels: Mapping[str, Mapping[str, object]]
+                 ) -> tuple[list[str], dict[str, str], dict[str, str]]:
+    """Methods of all panels in order of first appearance, and each one's colour and line
+    style: the same in every panel (the tenth and later repeat the colours, dashed)."""
+    methods = list(dict.fromkeys(m for by_method in panels.values() for m in by_method))
+    cycle = [f'C{i}' for i in range(10)]
+    colours = {m: cycle[i % len(cycle)] for i, m in enumerate(methods)}
+    styles = {m: '-' if i < len(cycle) else '--' for i, m in enumerate(methods)}
+    return methods, colours, styles
+
+
 def plot_recall_curves(path: str | Path, panels: Mapping[str, Mapping[str, np.ndarray]],
                        labels: Mapping[str, str] | None = None,
                        marks_m: Sequence[float] = (4.0, 2.0, 1.0, 0.5)) -> Path:
     """One panel per experiment (``{title: {method: errors (E,) m}}``), recall against radius
-    0..CURVE_MAX_RADIUS_M, one curve per method; the table radii ``marks_m`` as dotted lines."""
+    0..CURVE_MAX_RADIUS_M, one curve per method (the same colour in every panel); the table
+    radii ``marks_m`` as dotted lines; one legend for all panels, under them (no curve is
+    covered)."""
     radii = np.linspace(0.0, CURVE_MAX_RADIUS_M, CURVE_SAMPLES)
     labels = labels or {}
-    fig = Figure(figsize=(PANEL_IN * len(panels), PANEL_IN * 0.8))
+    methods, colours, styles = curve_styles(panels)
+    rows = (len(methods) + 1) // 2
+    fig = Figure(figsize=(PANEL_IN * len(panels), PANEL_IN * 0.8 + LEGEND_ROW_IN * rows))
+    handles = {}
     for i, (title, by_method) in enumerate(panels.items()):
         ax = fig.add_subplot(1, len(panels), i + 1)
         for method, errors in by_method.items():
-            ax.plot(radii, recall_curve(errors, radii), label=labels.get(method, method))
+            (line,) = ax.plot(radii, recall_curve(errors, radii), color=colours[method],
+                              linestyle=styles[method], label=labels.get(method, method))
+            handles.setdefault(method, line)
         for r in marks_m:
             ax.axvline(r, color='0.7', linestyle=':', linewidth=0.8)
         ax.set_xlim(0.0, CURVE_MAX_RADIUS_M)
@@ -118,7 +138,10 @@ def plot_recall_curves(path: str | Path, panels: Mapping[str, Mapping[str, np.nd
         ax.set_ylabel('recall')
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc='lower right')
-    fig.tight_layout()
+    bottom = LEGEND_ROW_IN * rows / fig.get_figheight()
+    if handles:
+        fig.legend([handles[m] for m in methods], [labels.get(m, m) for m in methods],
+                   loc='lower center', ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     fig.savefig(path, dpi=DPI)
     return Path(path)
