@@ -8,6 +8,7 @@ cd "$(dirname "$0")/.."
     --run fzk_haus=docs/results/fzk_haus \
     --run stairwell=docs/results/stairwell \
     --run site=docs/results/site \
+    --run "site (heavy as-built)=docs/results/site_heavy" \
     --run "stairwell (identical storeys, cf7e114)=docs/results/stairwell_identical_storeys" \
     --run "stairwell (identical storeys, cf7e114), separate heads=docs/results/stairwell_separate" \
     --train "hall, decoder_conf=docs/training/hall/train_log.csv" \
@@ -25,4 +26,5 @@ cd "$(dirname "$0")/.."
     --link "stairwell=Each floor's doors cut a few decimetres apart (median pose: 2-3 % of the rays differ between storeys, \`mesh-mcl inspect stairwell\`); the recipe unchanged, see [docs/training/stairwell](../training/stairwell/). ![recall curves](stairwell/recall_curves.png) ![beta](stairwell/beta_error_decoder_conf.png) ![particles](stairwell/particles_storey1.png)" \
     --link "stairwell (identical storeys, cf7e114), separate heads=![recall curves](stairwell_separate/recall_curves.png) ![particles](stairwell_separate/particles_storey1.png) -- the old world (regenerate after \`git checkout cf7e114\`), the shipped recipe with model.hypothesis_heads=separate, see [docs/training/stairwell_separate](../training/stairwell_separate/)" \
     --link "site=Three storeys, 9,102 m^3 (Aesch: 9,719); floors 1 and 2 from the same generator (1.7 % of rays apart, \`mesh-mcl inspect site\`). The model is undertrained: the same 10,000 steps as the 7x smaller apartment, validation Recall@1 m 0.08 and still rising, see [docs/training/site](../training/site/). The jump of the map-mode curve at 3 m is the storey height: position right, storey wrong. ![recall curves](site/recall_curves.png) ![beta](site/beta_error_decoder_conf.png) ![particles](site/particles_storey1.png)" \
+    --link "site (heavy as-built)=The site model in the heavy as-built variant (more clutter, partitions removed or added, doors closed); no bar and no paper row for it. ![recall curves](site_heavy/recall_curves.png) ![particles](site_heavy/particles_storey1.png)" \
     --out docs/results/README.md
