@@ -13,13 +13,14 @@ cd "$(dirname "$0")/.."
     --run "stairwell (identical storeys, cf7e114), separate heads=docs/results/stairwell_separate" \
     --train "hall, decoder_conf=docs/training/hall/train_log.csv" \
     --train "apartment, decoder_conf (shipped)=docs/training/apartment/train_log.csv" \
+    --train "apartment, diffusion (ablation)=docs/training/apartment_diffusion/train_log.csv" \
     --train "FZK-Haus (IFC), decoder_conf=docs/training/fzk_haus/train_log.csv" \
     --train "stairwell, decoder_conf=docs/training/stairwell/train_log.csv" \
     --train "site, decoder_conf=docs/training/site/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf=docs/training/stairwell_identical_storeys/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf, separate heads (ablation)=docs/training/stairwell_separate/train_log.csv" \
     --link "hall=![recall curves](hall/recall_curves.png) ![beta](hall/beta_error_decoder_conf.png) ![particles](hall/particles_storey0.png)" \
-    --link "apartment=![recall curves](apartment/recall_curves.png) ![beta](apartment/beta_error_decoder_conf.png) ![particles](apartment/particles_storey1.png)" \
+    --link "apartment=The confidence decoder is the shipped model; the diffusion head was trained with the same recipe, see [docs/training/apartment_diffusion](../training/apartment_diffusion/) (without a gate nothing ranks its candidate headings, hence its low place recognition). ![recall curves](apartment/recall_curves.png) ![beta](apartment/beta_error_decoder_conf.png) ![particles](apartment/particles_storey1.png)" \
     --link "apartment (heavy as-built)=The shipped apartment model in the heavy as-built variant (more clutter, partitions removed or added, doors closed); no bar and no paper row for it. ![recall curves](apartment_heavy/recall_curves.png) ![particles](apartment_heavy/particles_storey1.png)" \
     --link "fzk_haus=The KIT FZK-Haus IFC model (AC20-FZK-Haus.ifc from ../shared/data, see its SOURCES.md; not in this repository): two storeys, 387 m^3, no paper counterpart; model trained with the same recipe, see [docs/training/fzk_haus](../training/fzk_haus/). ![recall curves](fzk_haus/recall_curves.png) ![beta](fzk_haus/beta_error_decoder_conf.png) ![particles](fzk_haus/particles_storey1.png)" \
     --link "stairwell (identical storeys, cf7e114)=The stairwell world as it was up to commit cf7e114, every floor with the same doors (scans on two storeys identical for the median pose); the world now cuts each floor's doors apart, the row above is the model retrained on it. Regenerate after \`git checkout cf7e114\`. ![recall curves](stairwell_identical_storeys/recall_curves.png) ![beta](stairwell_identical_storeys/beta_error_decoder_conf.png) ![particles](stairwell_identical_storeys/particles_storey1.png)" \
