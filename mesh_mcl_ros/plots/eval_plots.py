@@ -27,6 +27,8 @@ CURVE_MAX_RADIUS_M = 6.0
 CURVE_SAMPLES = 121
 #: Height (inches) of one row of the recall curves' shared legend, under the panels.
 LEGEND_ROW_IN = 0.25
+#: Columns of that legend (the plain methods in one, their map-mode rows in the other).
+LEGEND_COLUMNS = 2
 #: Marker sizes (points^2) of queries and particles.
 QUERY_SIZE = 14.0
 PARTICLE_SIZE = 2.0
@@ -121,7 +123,7 @@ def plot_recall_curves(path: str | Path, panels: Mapping[str, Mapping[str, np.nd
     radii = np.linspace(0.0, CURVE_MAX_RADIUS_M, CURVE_SAMPLES)
     labels = labels or {}
     methods, colours, styles = curve_styles(panels)
-    rows = (len(methods) + 1) // 2
+    rows = -(-len(methods) // LEGEND_COLUMNS)
     fig = Figure(figsize=(PANEL_IN * len(panels), PANEL_IN * 0.8 + LEGEND_ROW_IN * rows))
     handles = {}
     for i, (title, by_method) in enumerate(panels.items()):
@@ -141,7 +143,7 @@ def plot_recall_curves(path: str | Path, panels: Mapping[str, Mapping[str, np.nd
     bottom = LEGEND_ROW_IN * rows / fig.get_figheight()
     if handles:
         fig.legend([handles[m] for m in methods], [labels.get(m, m) for m in methods],
-                   loc='lower center', ncol=2, fontsize=8, frameon=False)
+                   loc='lower center', ncol=LEGEND_COLUMNS, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     fig.savefig(path, dpi=DPI)
     return Path(path)
