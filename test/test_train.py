@@ -175,6 +175,21 @@ def box_room_map():
     return MeshMap.from_trimesh(trimesh.util.concatenate([room, pillar]))
 
 
+def held_out_at_true_heading(model_path, src: BoxRoomSource, n: int = 24):
+    """The exported model, ``n`` held-out scans of the stub room with their true yaws, and
+    the MAP position error (m) of each scan predicted at its true heading."""
+    scene = src.build()
+    rng = np.random.default_rng(9)
+    poses = scene.sample_poses(n, rng)
+    scans = list(scene.simulate(poses, rng))
+    truth = [np.array([yaw_of(p[3:])]) for p in poses]
+    model = ObservationModel.load(model_path, mesh_fingerprint=src.fingerprint,
+                                  mesh_map=box_room_map())
+    known = model.predict_batch(scans, truth)
+    err = np.array([np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(known, poses)])
+    return model, scans, truth, err
+
+
 def test_cpu_recipe_localises_scans_at_any_heading(tmp_path):
     # The heading-canonical recipe (issue 9): cached scans at random headings, shown
     # map-aligned; the exported file searches the heading, the map verification picks it.
@@ -188,17 +203,9 @@ def test_cpu_recipe_localises_scans_at_any_heading(tmp_path):
     assert (tmp_path / 'scan_cache.npz').is_file()
     assert last['confidence_loss'] == 1            # the gate was trained, negatives included
     assert 'val_heading_ok' in last
-    scene = src.build()
-    rng = np.random.default_rng(9)
-    poses = scene.sample_poses(24, rng)
-    scans = list(scene.simulate(poses, rng))
-    truth = [np.array([yaw_of(p[3:])]) for p in poses]
-    model = ObservationModel.load(tmp_path / 'model.pt', mesh_fingerprint=src.fingerprint,
-                                  mesh_map=box_room_map())
+    model, scans, truth, err = held_out_at_true_heading(tmp_path / 'model.pt', src)
     assert model.heading_mode == 'walls'
     # at the true heading the network localises the map-aligned scan (the canonical task) ...
-    known = model.predict_batch(scans, truth)
-    err = np.array([np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(known, poses)])
     assert np.mean(err) < 1.2 and np.mean(err < 1.0) >= 0.5, err
     # ... and the heading search hands it candidates of which one is the truth, each with its
     # own components
@@ -408,15 +415,7 @@ def test_diffusion_head_trains_on_the_cpu_recipe_and_exports(tmp_path):
     losses = [row['train_loss'] for row in result.history]
     assert losses[-1] < 0.5 * losses[0], losses
     assert result.history[-1]['confidence_loss'] == 0   # no gate, no wrong-heading negatives
-    scene = src.build()
-    rng = np.random.default_rng(9)
-    poses = scene.sample_poses(24, rng)
-    scans = list(scene.simulate(poses, rng))
-    truth = [np.array([yaw_of(p[3:])]) for p in poses]
-    model = ObservationModel.load(tmp_path / 'model.pt', mesh_fingerprint=src.fingerprint,
-                                  mesh_map=box_room_map())
+    model, _, _, err = held_out_at_true_heading(tmp_path / 'model.pt', src)
     assert model.head == 'diffusion'
-    mogs = model.predict_batch(scans, truth)
-    err = np.array([np.linalg.norm(m.map_estimate() - p[:3]) for m, p in zip(mogs, poses)])
     # guessing the room centre gives about 1.6 m
     assert np.mean(err) < 1.2, err
