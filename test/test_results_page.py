@@ -13,7 +13,7 @@ def _results(tmp_path):
     mcl = dict(pr, median_yaw_error_deg=0.5)
     r = {'place_recognition': {'random': pr, 'decoder_conf': pr},
          'mcl': {'continuous': {'decoder_conf': mcl, 'decoder_conf+map': dict(mcl, **{
-             'recall@1': 0.97})}, 'reinit': {'decoder_conf': mcl, 'decoder_conf+map': mcl}},
+             'recall@1': 0.97}), 'decoder': dict(mcl, **{'recall@1': 0.42})}, 'reinit': {'decoder_conf': mcl, 'decoder_conf+map': mcl}},
          'recovery': {'decoder_conf': {'with_injection': {'recovered_fraction': 1.0},
                                        'without_injection': {'recovered_fraction': 0.2}}},
          'meta': {'world': 'hall', 'num_trajectories': 5, 'steps_per_trajectory': [120] * 5,
@@ -39,7 +39,8 @@ def test_page_has_paper_and_our_rows(tmp_path):
     assert '| **ours (hall)** | Transformer Decoder w/ Confidence Pred. | 0.90 | 0.80 | 0.61 |' \
         in text
     assert '+ map likelihood + registration | 0.90 / 0.90 | 0.80 / 0.80 | 0.97 / 0.61' in text
-    assert '| hall | light | 0.61 | 0.97 | 0.95 | 0.91 (Hilti) | – / – |' in text   # summary
+    # summary: no diffusion row, the plain decoder's 0.42 in the baselines' column
+    assert '| hall | light | 0.61 | 0.97 | 0.95 | 0.91 (Hilti) | – / – / 0.42 |' in text
     assert '| hall | 50 |' in text and '600 steps' in text
     assert 'mesh-mcl evaluate --world hall --model m.pt' in text
     assert 'with / without injection): Transformer Decoder w/ Confidence Pred. 1.00 / 0.20' \

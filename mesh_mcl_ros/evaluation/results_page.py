@@ -92,9 +92,11 @@ BARS_AS_BUILT = 'light'
 
 def summary(runs: dict[str, dict]) -> list[str]:
     """The headline table: the confidence decoder's MCL Continuous Recall@1 m per world, with
-    the paper's filter and in map mode, next to the bar and the paper."""
+    the paper's filter and in map mode, next to the bar, the paper and the other learned /
+    hand-crafted methods (the ablation: diffusion head, decoder without the gate)."""
     out = ['| world | as-built | paper filter | map mode + registration | bar | paper (dataset) | '
-           'ScanContext++ / Diffusion (paper filter) | right storey (paper filter / map) |',
+           'ScanContext++ / Diffusion / Decoder (paper filter) | '
+           'right storey (paper filter / map) |',
            '|---|---|---:|---:|---:|---:|---:|---:|']
     for name, r in runs.items():
         world = r['meta'].get('world') or name
@@ -109,7 +111,7 @@ def summary(runs: dict[str, dict]) -> list[str]:
         out.append(f'| {name} | {as_built or "none"} | {get("decoder_conf")} | '
                    f'{get("decoder_conf+map")} | {_f(bar)} | '
                    + (f'{_f(paper[2][0])} ({dataset})' if paper else '–')
-                   + f' | {get("scancontext")} / {get("diffusion")} | '
+                   + f' | {get("scancontext")} / {get("diffusion")} / {get("decoder")} | '
                    + f'{storey("decoder_conf")} / {storey("decoder_conf+map")} |')
     return out
 
