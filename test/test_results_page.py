@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from mesh_mcl_ros.evaluation import results_page
 
 
@@ -13,7 +15,8 @@ def _results(tmp_path):
     mcl = dict(pr, median_yaw_error_deg=0.5)
     r = {'place_recognition': {'random': pr, 'decoder_conf': pr},
          'mcl': {'continuous': {'decoder_conf': mcl, 'decoder_conf+map': dict(mcl, **{
-             'recall@1': 0.97}), 'decoder': dict(mcl, **{'recall@1': 0.42})}, 'reinit': {'decoder_conf': mcl, 'decoder_conf+map': mcl}},
+             'recall@1': 0.97}), 'decoder': dict(mcl, **{'recall@1': 0.42})},
+                 'reinit': {'decoder_conf': mcl, 'decoder_conf+map': mcl}},
          'recovery': {'decoder_conf': {'with_injection': {'recovered_fraction': 1.0},
                                        'without_injection': {'recovered_fraction': 0.2}}},
          'meta': {'world': 'hall', 'num_trajectories': 5, 'steps_per_trajectory': [120] * 5,
@@ -60,3 +63,30 @@ def test_the_bar_shows_only_for_the_as_built_variant_it_is_set_for(tmp_path):
     out = tmp_path / 'page.md'
     assert results_page.main(['--run', f'hall (heavy)={d}', '--out', str(out)]) == 0
     assert '| hall (heavy) | heavy | 0.61 | 0.97 | – | 0.91 (Hilti) |' in out.read_text()
+
+
+def test_curves_draws_every_training_log_and_the_page_shows_it(tmp_path):
+    d = _results(tmp_path)
+    logs = []
+    for i, name in enumerate(('a', 'b')):
+        log = tmp_path / f'{name}.csv'
+        log.write_text('epoch,seconds,val_recall@1,val_mean_error_m\n'
+                       f'1,60,0.{i + 1},5.0\n2,60,0.{i + 3},4.0\n')
+        logs += ['--train', f'{name}={log}']
+    out = tmp_path / 'docs' / 'page.md'
+    png = tmp_path / 'docs' / 'img' / 'curves.png'
+    assert results_page.main(['--run', f'hall={d}', *logs, '--curves', str(png),
+                              '--out', str(out)]) == 0
+    assert png.stat().st_size > 10_000
+    text = out.read_text()
+    assert '![learning curves](img/curves.png)' in text
+    assert '| a | 2 |' in text and '| b | 2 |' in text     # minutes: 2 x 60 s each
+
+
+def test_curves_without_training_logs_is_an_error(tmp_path):
+    d = _results(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        results_page.main(['--run', f'hall={d}', '--curves', str(tmp_path / 'c.png'),
+                           '--out', str(tmp_path / 'p.md')])
+    assert e.value.code == 2
+    assert not (tmp_path / 'c.png').exists()

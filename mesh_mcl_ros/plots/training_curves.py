@@ -28,28 +28,48 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+#: Height (inches) added under the panels per row of a shared legend.
+LEGEND_ROW_IN = 0.25
+
+
 def plot_runs(runs: dict[str, str | Path], out: str | Path,
-              offsets_min: dict[str, float] | None = None) -> Path:
-    """One PNG with two panels (validation Recall@1 m, mean error) over wall-clock minutes."""
+              offsets_min: dict[str, float] | None = None,
+              legend_columns: int | None = None) -> Path:
+    """One PNG with two panels (validation Recall@1 m, mean error) over wall-clock minutes.
+
+    ``legend_columns``: one legend under both panels in that many columns (for many runs,
+    which a legend inside each panel would cover); ``None``: a legend inside each panel."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     offsets_min = offsets_min or {}
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for name, path in runs.items():
+    rows = 0 if legend_columns is None else -(-len(runs) // legend_columns)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4 + rows * LEGEND_ROW_IN))
+    # ten colours repeat from the eleventh run on: then twenty
+    colours = plt.get_cmap('tab10' if len(runs) <= 10 else 'tab20').colors
+    for i, (name, path) in enumerate(runs.items()):
         log = read_log(path)
         minutes = offsets_min.get(name, 0.0) + np.cumsum(log['seconds']) / 60.0
-        ax1.plot(minutes, log['val_recall@1'], marker='o', label=name)
-        ax2.plot(minutes, log['val_mean_error_m'], marker='o', label=name)
+        style = dict(marker='o', label=name, color=colours[i % len(colours)])
+        ax1.plot(minutes, log['val_recall@1'], **style)
+        ax2.plot(minutes, log['val_mean_error_m'], **style)
     ax1.set_ylabel('validation Recall@1 m (MAP)')
     ax1.set_ylim(0, 1)
     ax2.set_ylabel('validation mean error (m)')
     for ax in (ax1, ax2):
         ax.set_xlabel('wall-clock training time (min), 2 CPU cores')
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
+        if legend_columns is None:
+            ax.legend(fontsize=8)
+    if legend_columns is None:
+        fig.tight_layout()
+    else:
+        handles, labels = ax1.get_legend_handles_labels()
+        bottom = (rows * LEGEND_ROW_IN + 0.1) / fig.get_figheight()
+        fig.legend(handles, labels, loc='lower center', ncol=legend_columns, fontsize=8,
+                   frameon=False)
+        fig.tight_layout(rect=(0, bottom, 1, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
