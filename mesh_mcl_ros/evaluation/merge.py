@@ -1,0 +1,106 @@
+"""One set of tables from two evaluations of the same queries.
+
+A model trained later (an ablation, a retrained head) is evaluated in its own
+``mesh-mcl evaluate`` call; its rows belong in the same Tables I and II as the earlier run's,
+and re-running the earlier models only to get one file costs minutes and needs their model
+files. :func:`merge_results` joins two ``results.json`` when -- and only when -- they scored
+the same queries: the same building (mesh fingerprint), as-built variant, seed, walks, query
+sensor and filter schedule, checked field by field. As a direct proof, every row the two runs
+share (the baselines, ``random`` and ``scancontext``, are in every run and draw from their own
+seeded stream) must be identical to the last digit; a difference means the queries, the config
+or the code moved between the calls, and the merge is refused.
+
+The merged ``meta`` keeps both commands (``commands``) and the summed ``elapsed_s``; its
+``command`` is the first run's. The figures are not merged: each run's PNGs show its own
+methods.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+#: ``meta`` fields that must be equal for two runs to have scored the same queries.
+SAME_QUERIES_KEYS = ('dataset', 'world', 'mesh', 'mesh_fingerprint', 'as_built', 'quick', 'seed',
+                     'num_trajectories', 'steps_per_trajectory', 'num_queries', 'rate_hz',
+                     'reinit_every', 'reinit_scored_steps', 'recovery', 'query_sensor',
+                     'map_likelihood')
+
+
+class MergeError(ValueError):
+    """The two results did not score the same queries (the message says which field)."""
+
+
+def _tables(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """``{table path: {row: values}}`` for every per-method table of a results dict."""
+    out = {'place_recognition': results.get('place_recognition', {}),
+           'recovery': results.get('recovery', {})}
+    for mode, rows in results.get('mcl', {}).items():
+        out[f'mcl/{mode}'] = rows
+    return out
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Exact equality that treats NaN as equal to NaN (JSON round trips keep floats exact)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with the method rows of ``extra`` that it lacks (see the module docstring).
+
+    Raises:
+        MergeError: a :data:`SAME_QUERIES_KEYS` field differs, a shared row differs, or the
+        runs share no row to check against.
+    """
+    mb, me = base['meta'], extra['meta']
+    for key in SAME_QUERIES_KEYS:
+        if not _equal(mb.get(key), me.get(key)):
+            raise MergeError(f'meta.{key} differs ({mb.get(key)!r} vs {me.get(key)!r}): the two '
+                             'evaluations did not score the same queries')
+    out = copy.deepcopy(base)
+    shared = 0
+    for path, extra_rows in _tables(extra).items():
+        rows = _tables(out).get(path)
+        if rows is None:
+            rows = {}
+            if path.startswith('mcl/'):
+                out.setdefault('mcl', {})[path.split('/', 1)[1]] = rows
+            else:
+                out[path] = rows
+        for row, values in extra_rows.items():
+            if row in rows:
+                if not _equal(rows[row], values):
+                    raise MergeError(f'{path}/{row} differs between the two runs: the queries, '
+                                     'the config or the code changed between them')
+                shared += 1
+            else:
+                rows[row] = copy.deepcopy(values)
+    if shared == 0:
+        raise MergeError('the two runs share no row (random and scancontext are in every run): '
+                         'nothing proves they scored the same queries')
+    meta = out['meta']
+    methods = list(mb.get('methods', []))
+    methods += [m for m in me.get('methods', []) if m not in methods]
+    meta['methods'] = methods
+    missing = mb.get('missing', {})
+    if isinstance(missing, dict):
+        meta['missing'] = {m: why for m, why in missing.items() if m not in methods}
+    else:
+        meta['missing'] = [m for m in missing if m not in methods]
+    models = mb.get('models', [])
+    extra_models = me.get('models', [])
+    if isinstance(models, dict) and isinstance(extra_models, dict):
+        meta['models'] = {**extra_models, **models}
+    else:
+        meta['models'] = list(models) + [m for m in extra_models if m not in models]
+    meta['commands'] = (list(mb.get('commands', [mb.get('command', '')]))
+                        + list(me.get('commands', [me.get('command', '')])))
+    meta['elapsed_s'] = float(mb.get('elapsed_s', 0.0)) + float(me.get('elapsed_s', 0.0))
+    return out

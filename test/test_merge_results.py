@@ -1,0 +1,97 @@
+"""Two evaluations of the same queries join into one set of tables, and only then."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+from mesh_mcl_ros.evaluation import results_page
+from mesh_mcl_ros.evaluation.merge import merge_results, MergeError
+
+#: A committed five-method evaluation: split in two and joined again it must come back whole.
+APARTMENT = Path(__file__).resolve().parents[1] / 'docs' / 'results' / 'apartment' / 'results.json'
+
+
+def _split(full: dict, methods: set[str]) -> dict:
+    """``full`` restricted to the baselines and ``methods`` (as one evaluate call writes it)."""
+    keep = {'random', 'scancontext'} | methods
+    keep |= {m + '+map' for m in keep}
+    out = copy.deepcopy(full)
+    out['place_recognition'] = {k: v for k, v in full['place_recognition'].items() if k in keep}
+    out['recovery'] = {k: v for k, v in full['recovery'].items() if k in keep}
+    out['mcl'] = {mode: {k: v for k, v in rows.items() if k in keep}
+                  for mode, rows in full['mcl'].items()}
+    out['meta']['methods'] = [m for m in full['meta']['methods'] if m in keep]
+    out['meta']['command'] = 'evaluate ' + ' '.join(sorted(methods))
+    out['meta']['elapsed_s'] = 100.0
+    return copy.deepcopy(out)  # no row shared with the other half
+
+
+@pytest.fixture
+def halves():
+    full = json.loads(APARTMENT.read_text())
+    return full, _split(full, {'decoder_conf'}), _split(full, {'decoder', 'diffusion'})
+
+
+def test_two_halves_join_into_the_full_tables(halves):
+    full, base, extra = halves
+    merged = merge_results(base, extra)
+    for key in ('place_recognition', 'mcl', 'recovery'):
+        assert json.dumps(merged[key], sort_keys=True) == json.dumps(full[key], sort_keys=True)
+    assert merged['place_recognition']['diffusion']['recall@1'] == pytest.approx(0.07, abs=0.005)
+    assert set(merged['meta']['methods']) == set(full['meta']['methods'])
+    assert merged['meta']['commands'] == ['evaluate decoder_conf', 'evaluate decoder diffusion']
+    assert merged['meta']['elapsed_s'] == 200.0
+    assert 'diffusion' not in base['place_recognition']  # the inputs are not modified
+
+
+def test_a_shared_row_that_differs_is_refused(halves):
+    _, base, extra = halves
+    extra['mcl']['continuous']['scancontext']['recall@1'] += 0.01
+    with pytest.raises(MergeError, match='mcl/continuous/scancontext differs'):
+        merge_results(base, extra)
+
+
+@pytest.mark.parametrize('key, value', [('seed', 2), ('as_built', 'heavy'),
+                                        ('mesh_fingerprint', 'abc'), ('num_queries', 599)])
+def test_other_queries_are_refused(halves, key, value):
+    _, base, extra = halves
+    extra['meta'][key] = value
+    with pytest.raises(MergeError, match=f'meta.{key} differs'):
+        merge_results(base, extra)
+
+
+def test_runs_without_a_shared_row_are_refused(halves):
+    _, base, extra = halves
+    for rows in [extra['place_recognition'], extra['recovery'], *extra['mcl'].values()]:
+        for k in [k for k in rows if k.split('+')[0] in ('random', 'scancontext')]:
+            del rows[k]
+    with pytest.raises(MergeError, match='share no row'):
+        merge_results(base, extra)
+
+
+def test_results_page_add_shows_the_joined_rows_and_both_commands(halves, tmp_path):
+    _, base, extra = halves
+    for name, r in (('base', base), ('extra', extra)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'results.json').write_text(json.dumps(r))
+    out = tmp_path / 'page.md'
+    assert results_page.main(['--run', f'apartment={tmp_path / "base"}',
+                              '--add', f'apartment={tmp_path / "extra"}',
+                              '--out', str(out)]) == 0
+    text = out.read_text()
+    assert 'evaluate decoder_conf\nevaluate decoder diffusion' in text
+    assert 'in 2 calls on the same queries' in text
+    # the diffusion row of Table I comes from the second call: Recall@1 m 0.07
+    assert '| **ours (apartment)** | Diffusion | ' in text
+    extra['meta']['seed'] = 5
+    (tmp_path / 'extra' / 'results.json').write_text(json.dumps(extra))
+    assert results_page.main(['--run', f'apartment={tmp_path / "base"}',
+                              '--add', f'apartment={tmp_path / "extra"}',
+                              '--out', str(out)]) == 1
+    with pytest.raises(SystemExit):
+        results_page.main(['--run', f'apartment={tmp_path / "base"}',
+                           '--add', f'hall={tmp_path / "extra"}', '--out', str(out)])
