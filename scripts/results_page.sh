@@ -7,6 +7,7 @@ cd "$(dirname "$0")/.."
     --run "apartment (heavy as-built)=docs/results/apartment_heavy" \
     --run fzk_haus=docs/results/fzk_haus \
     --run stairwell=docs/results/stairwell \
+    --add stairwell=docs/results/stairwell_plain \
     --run site=docs/results/site \
     --run "site (heavy as-built)=docs/results/site_heavy" \
     --run "stairwell (identical storeys, cf7e114)=docs/results/stairwell_identical_storeys" \
@@ -17,6 +18,7 @@ cd "$(dirname "$0")/.."
     --train "apartment, plain decoder (ablation)=docs/training/apartment_plain/train_log.csv" \
     --train "FZK-Haus (IFC), decoder_conf=docs/training/fzk_haus/train_log.csv" \
     --train "stairwell, decoder_conf=docs/training/stairwell/train_log.csv" \
+    --train "stairwell, plain decoder (ablation)=docs/training/stairwell_plain/train_log.csv" \
     --train "site, decoder_conf=docs/training/site/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf=docs/training/stairwell_identical_storeys/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf, separate heads (ablation)=docs/training/stairwell_separate/train_log.csv" \
@@ -25,7 +27,7 @@ cd "$(dirname "$0")/.."
     --link "apartment (heavy as-built)=The shipped apartment model in the heavy as-built variant (more clutter, partitions removed or added, doors closed); no bar and no paper row for it. ![recall curves](apartment_heavy/recall_curves.png) ![particles](apartment_heavy/particles_storey1.png)" \
     --link "fzk_haus=The KIT FZK-Haus IFC model (AC20-FZK-Haus.ifc from ../shared/data, see its SOURCES.md; not in this repository): two storeys, 387 m^3, no paper counterpart; model trained with the same recipe, see [docs/training/fzk_haus](../training/fzk_haus/). ![recall curves](fzk_haus/recall_curves.png) ![beta](fzk_haus/beta_error_decoder_conf.png) ![particles](fzk_haus/particles_storey1.png)" \
     --link "stairwell (identical storeys, cf7e114)=The stairwell world as it was up to commit cf7e114, every floor with the same doors (scans on two storeys identical for the median pose); the world now cuts each floor's doors apart, the row above is the model retrained on it. Regenerate after \`git checkout cf7e114\`. ![recall curves](stairwell_identical_storeys/recall_curves.png) ![beta](stairwell_identical_storeys/beta_error_decoder_conf.png) ![particles](stairwell_identical_storeys/particles_storey1.png)" \
-    --link "stairwell=Each floor's doors cut a few decimetres apart (median pose: 2-3 % of the rays differ between storeys, \`mesh-mcl inspect stairwell\`); the recipe unchanged, see [docs/training/stairwell](../training/stairwell/). ![recall curves](stairwell/recall_curves.png) ![beta](stairwell/beta_error_decoder_conf.png) ![particles](stairwell/particles_storey1.png)" \
+    --link "stairwell=Each floor's doors cut a few decimetres apart (median pose: 2-3 % of the rays differ between storeys, \`mesh-mcl inspect stairwell\`); the recipe unchanged, see [docs/training/stairwell](../training/stairwell/). The plain decoder (the paper's ablation, same recipe, [docs/training/stairwell_plain](../training/stairwell_plain/)) was evaluated in a second call on the same queries (its own figures: [recall curves](stairwell_plain/recall_curves.png), [particles](stairwell_plain/particles_storey1.png)): the gate takes MCL Continuous Recall@1 m from 0.25 to 0.31 with the paper's filter (paper: 0.61 -> 0.73) and place recognition from 0.07 to 0.22 (paper: 0.52 -> 0.57); in map mode the plain decoder is ahead, 0.54 against 0.49, within what five walks tell apart. ![recall curves](stairwell/recall_curves.png) ![beta](stairwell/beta_error_decoder_conf.png) ![particles](stairwell/particles_storey1.png)" \
     --link "stairwell (identical storeys, cf7e114), separate heads=![recall curves](stairwell_separate/recall_curves.png) ![particles](stairwell_separate/particles_storey1.png) -- the old world (regenerate after \`git checkout cf7e114\`), the shipped recipe with model.hypothesis_heads=separate, see [docs/training/stairwell_separate](../training/stairwell_separate/)" \
     --link "site=Three storeys, 9,102 m^3 (Aesch: 9,719); floors 1 and 2 from the same generator (1.7 % of rays apart, \`mesh-mcl inspect site\`). The model is undertrained: the same 10,000 steps as the 7x smaller apartment, validation Recall@1 m 0.08 and still rising, see [docs/training/site](../training/site/). The jump of the map-mode curve at 3 m is the storey height: position right, storey wrong. ![recall curves](site/recall_curves.png) ![beta](site/beta_error_decoder_conf.png) ![particles](site/particles_storey1.png)" \
     --link "site (heavy as-built)=The site model in the heavy as-built variant (more clutter, partitions removed or added, doors closed); no bar and no paper row for it. ![recall curves](site_heavy/recall_curves.png) ![particles](site_heavy/particles_storey1.png)" \

@@ -87,6 +87,10 @@ def test_results_page_add_shows_the_joined_rows_and_both_commands(halves, tmp_pa
     assert 'in 2 calls on the same queries' in text
     # the diffusion row of Table I comes from the second call: Recall@1 m 0.07
     assert '| **ours (apartment)** | Diffusion | ' in text
+    # the recovery line lists the joined rows in the paper's order, not call by call
+    rec = next(line for line in text.splitlines() if line.startswith('Recovery'))
+    assert rec.index('Diffusion 0.30') < rec.index('Transformer Decoder 0.80') \
+        < rec.index('Confidence Pred. 1.00') < rec.index('random+map')
     extra['meta']['seed'] = 5
     (tmp_path / 'extra' / 'results.json').write_text(json.dumps(extra))
     assert results_page.main(['--run', f'apartment={tmp_path / "base"}',

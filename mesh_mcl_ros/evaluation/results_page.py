@@ -242,12 +242,20 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
                     'injection): ' + ', '.join(
                         f'{METHOD_NAMES.get(m, m)} {v["with_injection"]["recovered_fraction"]:.2f}'
                         f' / {v["without_injection"]["recovered_fraction"]:.2f}'
-                        for m, v in rec.items())]
+                        for m, v in sorted(rec.items(), key=_row_order))]
         if name in links:
             out += ['', links[name]]
         out.append('')
     out += ['## What these numbers do and do not show', '', LIMITATIONS]
     return '\n'.join(out) + '\n'
+
+
+def _row_order(item) -> tuple[bool, int, str]:
+    """Sort key of a ``(row, values)`` item: the paper's method order, map-mode rows last
+    (two evaluations joined with ``--add`` list their rows call by call)."""
+    base, _, suffix = item[0].partition('+')
+    rank = METHOD_ORDER.index(base) if base in METHOD_ORDER else len(METHOD_ORDER)
+    return bool(suffix), rank, item[0]
 
 
 def _total(steps) -> int:
