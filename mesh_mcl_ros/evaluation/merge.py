@@ -33,11 +33,14 @@ class MergeError(ValueError):
 
 
 def _tables(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """``{table path: {row: values}}`` for every per-method table of a results dict."""
-    out = {'place_recognition': results.get('place_recognition', {}),
-           'recovery': results.get('recovery', {})}
-    for mode, rows in results.get('mcl', {}).items():
-        out[f'mcl/{mode}'] = rows
+    """``{table path: {row: values}}`` for every per-method table of a results dict (the
+    dicts themselves, so rows added to them land in ``results``; a table a run lacks is
+    created empty)."""
+    mcl = results.setdefault('mcl', {})
+    out = {'place_recognition': results.setdefault('place_recognition', {}),
+           'recovery': results.setdefault('recovery', {})}
+    for mode in ('continuous', 'reinit'):
+        out[f'mcl/{mode}'] = mcl.setdefault(mode, {})
     return out
 
 
@@ -66,14 +69,9 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
                              'evaluations did not score the same queries')
     out = copy.deepcopy(base)
     shared = 0
-    for path, extra_rows in _tables(extra).items():
-        rows = _tables(out).get(path)
-        if rows is None:
-            rows = {}
-            if path.startswith('mcl/'):
-                out.setdefault('mcl', {})[path.split('/', 1)[1]] = rows
-            else:
-                out[path] = rows
+    tables = _tables(out)
+    for path, extra_rows in _tables(copy.deepcopy(extra)).items():
+        rows = tables[path]
         for row, values in extra_rows.items():
             if row in rows:
                 if not _equal(rows[row], values):
@@ -81,25 +79,15 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
                                      'the config or the code changed between them')
                 shared += 1
             else:
-                rows[row] = copy.deepcopy(values)
+                rows[row] = values
     if shared == 0:
         raise MergeError('the two runs share no row (random and scancontext are in every run): '
                          'nothing proves they scored the same queries')
     meta = out['meta']
-    methods = list(mb.get('methods', []))
-    methods += [m for m in me.get('methods', []) if m not in methods]
-    meta['methods'] = methods
-    missing = mb.get('missing', {})
-    if isinstance(missing, dict):
-        meta['missing'] = {m: why for m, why in missing.items() if m not in methods}
-    else:
-        meta['missing'] = [m for m in missing if m not in methods]
-    models = mb.get('models', [])
-    extra_models = me.get('models', [])
-    if isinstance(models, dict) and isinstance(extra_models, dict):
-        meta['models'] = {**extra_models, **models}
-    else:
-        meta['models'] = list(models) + [m for m in extra_models if m not in models]
+    meta['methods'] = list(mb['methods']) + [m for m in me['methods'] if m not in mb['methods']]
+    meta['missing'] = {m: why for m, why in mb.get('missing', {}).items()
+                       if m not in meta['methods']}
+    meta['models'] = {**me.get('models', {}), **mb.get('models', {})}
     meta['commands'] = (list(mb.get('commands', [mb.get('command', '')]))
                         + list(me.get('commands', [me.get('command', '')])))
     meta['elapsed_s'] = float(mb.get('elapsed_s', 0.0)) + float(me.get('elapsed_s', 0.0))

@@ -160,9 +160,7 @@ def table2(name: str, results: dict, world: str | None = None) -> list[str]:
                         + ' | '.join(f'{_f(c)} / {_f(r)}' for c, r in p[:4])
                         + f' | – | {_f(p[4][0])} / {_f(p[4][1])} | – |')
     cont, reinit = results['mcl']['continuous'], results['mcl']['reinit']
-    methods = [m for m in METHOD_ORDER if m in cont] + \
-        [f'{m}+map' for m in METHOD_ORDER if f'{m}+map' in cont]
-    for m in methods:
+    for m in _ordered(cont):
         c, r = cont[m], reinit.get(m, {})
         label = METHOD_NAMES[m.split('+')[0]] + (' + map likelihood + registration'
                                                  if m.endswith('+map') else '')
@@ -242,7 +240,7 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
                     'injection): ' + ', '.join(
                         f'{METHOD_NAMES.get(m, m)} {v["with_injection"]["recovered_fraction"]:.2f}'
                         f' / {v["without_injection"]["recovered_fraction"]:.2f}'
-                        for m, v in sorted(rec.items(), key=_row_order))]
+                        for m, v in ((m, rec[m]) for m in _ordered(rec)))]
         if name in links:
             out += ['', links[name]]
         out.append('')
@@ -250,12 +248,11 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
     return '\n'.join(out) + '\n'
 
 
-def _row_order(item) -> tuple[bool, int, str]:
-    """Sort key of a ``(row, values)`` item: the paper's method order, map-mode rows last
-    (two evaluations joined with ``--add`` list their rows call by call)."""
-    base, _, suffix = item[0].partition('+')
-    rank = METHOD_ORDER.index(base) if base in METHOD_ORDER else len(METHOD_ORDER)
-    return bool(suffix), rank, item[0]
+def _ordered(rows: dict) -> list[str]:
+    """The row names of ``rows`` in the paper's method order, map-mode rows (``+map``) last
+    (whatever order the rows were written in, e.g. call by call when joined with ``--add``)."""
+    return ([m for m in METHOD_ORDER if m in rows]
+            + [f'{m}+map' for m in METHOD_ORDER if f'{m}+map' in rows])
 
 
 def _total(steps) -> int:
