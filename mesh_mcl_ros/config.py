@@ -355,6 +355,17 @@ class TrainConfig:
     #: heads left validation worse at every epoch up to 8 (mean error 7.0 vs 4.5 m) and the
     #: five components still coincided. Kept for experiments, off by default.
     wta_weight: float = 0.0
+    #: Building-size rule (paper: Aesch, its largest building, trained 1,000 epochs against
+    #: 400-500 for the others): ``epochs`` and ``cache_size`` are the recipe for a building
+    #: of up to ``volume_reference_m3`` navigable volume (the hall, 1,168, and the apartment,
+    #: 1,233 m^3, where the CPU recipe was set); a larger one gets both multiplied by
+    #: ``min(V / volume_reference_m3, volume_scale_max)`` -- as many steps and scans per
+    #: cubic metre, up to the cap (``train.volume_scale``; 1 or a reference of 0 switch it
+    #: off). Without it the site (9,102 m^3) ended at validation Recall@1 m 0.08, still
+    #: rising; the cap of 2 is the paper's Aesch ratio and keeps the site at about two
+    #: hours on two cores.
+    volume_reference_m3: float = 1250.0
+    volume_scale_max: float = 2.0
 
 
 @dataclass

@@ -32,7 +32,7 @@ rank draws its own batches (the rank is part of the data seed), rank 0 validates
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import logging
 import math
 import os
@@ -121,6 +121,23 @@ def learning_rate(tc, step: int) -> float:
     return floor + (tc.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * t))
 
 
+def volume_scale(tc, volume_m3: float) -> float:
+    """The building-size factor of ``train.epochs`` and ``train.cache_size``
+    (``TrainConfig.volume_reference_m3``): ``min(V / reference, volume_scale_max)``, never
+    below 1; 1 when the reference is 0 or the cap is at most 1."""
+    if tc.volume_reference_m3 <= 0 or tc.volume_scale_max <= 1:
+        return 1.0
+    return float(min(max(volume_m3 / tc.volume_reference_m3, 1.0), tc.volume_scale_max))
+
+
+def scaled_train_config(tc, factor: float):
+    """``tc`` with ``epochs`` and ``cache_size`` multiplied by ``factor`` (rounded)."""
+    if factor == 1.0:
+        return tc
+    return replace(tc, epochs=int(round(tc.epochs * factor)),
+                   cache_size=int(round(tc.cache_size * factor)))
+
+
 def training_threads(requested: int, num_workers: int) -> int:
     """Intra-op threads of the training process: ``requested`` if > 0, else one core per
     core not taken by a data worker (on a 2-core machine with one worker: 1). OpenMP threads
@@ -202,6 +219,17 @@ class Trainer:
     def _build(self) -> None:
         cfg = self.cfg
         self.scene = self.source.build()
+        #: The config as given (``config.yaml``, checkpoint, export metadata); ``self.cfg``
+        #: is the one this building trains with (the building-size rule applied, so a
+        #: resumed run or one from ``config.yaml`` scales the same way, never twice).
+        self.given_cfg = cfg
+        self.volume_scale = volume_scale(cfg.train, self.scene.volume_m3)
+        if self.volume_scale != 1.0:
+            self.cfg = cfg = replace(cfg, train=scaled_train_config(cfg.train,
+                                                                    self.volume_scale))
+            log.info('building-size rule: V = %.0f m^3, %.2f x the recipe: %d epochs, %d '
+                     'cached scans', self.scene.volume_m3, self.volume_scale,
+                     cfg.train.epochs, cfg.train.cache_size)
         torch.manual_seed(cfg.train.seed)
         self.net = build_model(cfg.model)
         center, scale = normalization_of(self.scene.bounds)
@@ -245,7 +273,7 @@ class Trainer:
             'history': self.history,
             'confidence_on': self.confidence_on,
             'nll_ema': self.nll_ema if self.nll_ema is not None else float('nan'),
-            'config': self.cfg.to_dict(),
+            'config': self.given_cfg.to_dict(),
             'mesh_fingerprint': self.scene.fingerprint,
             'volume_m3': self.scene.volume_m3,
             'wall_histogram': torch.as_tensor(
@@ -343,7 +371,7 @@ class Trainer:
         lead = self.rank == 0
         if lead:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.cfg.dump(self.out_dir / 'config.yaml')
+            self.given_cfg.dump(self.out_dir / 'config.yaml')
         if self.resume:
             self._load_checkpoint()
         tc = self.cfg.train
@@ -536,8 +564,9 @@ class Trainer:
         center, scale = normalization_of(self.scene.bounds)
         last = self.history[-1] if self.history else {}
         training = {'epochs': len(self.history), 'steps_per_epoch': self.cfg.train.steps_per_epoch,
+                    'volume_scale': self.volume_scale, 'cache_size': self.cfg.train.cache_size,
                     **{k: v for k, v in last.items() if k.startswith('val_')}}
-        return build_metadata(self.cfg, self.scene.fingerprint, self.scene.volume_m3,
+        return build_metadata(self.given_cfg, self.scene.fingerprint, self.scene.volume_m3,
                               center.tolist(), scale, training, self._wall_histogram())
 
     def _wall_histogram(self):
@@ -649,6 +678,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     history = state.get('history', [])
     last = history[-1] if history else {}
     training = {'epochs': int(state['epoch']), 'steps_per_epoch': cfg.train.steps_per_epoch,
+                'volume_scale': volume_scale(cfg.train, float(state['volume_m3'])),
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
     hist = state.get('wall_histogram')
     hist = None if hist is None or len(hist) == 0 else hist.numpy()

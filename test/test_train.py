@@ -419,3 +419,31 @@ def test_diffusion_head_trains_on_the_cpu_recipe_and_exports(tmp_path):
     assert model.head == 'diffusion'
     # guessing the room centre gives about 1.6 m
     assert np.mean(err) < 1.2, err
+
+
+def test_volume_rule_scales_steps_and_scans_with_the_building_not_twice():
+    from mesh_mcl_ros.train import volume_scale
+    tc = Config().train  # the recipe: 1,250 m^3 reference, cap 2
+    assert [volume_scale(tc, v) for v in (387.0, 1233.0, 1875.0, 9102.0)] == [1, 1, 1.5, 2]
+    tc.volume_scale_max = 1.0
+    assert volume_scale(tc, 9102.0) == 1.0
+
+
+def test_trainer_applies_the_volume_rule_once(tmp_path):
+    import yaml
+    from mesh_mcl_ros.cached_data import CACHE_NAME
+    # the stub room is 60 m^3: a 30 m^3 reference doubles epochs and cached scans
+    cfg = tiny_config(epochs=1, steps_per_epoch=2, val_size=0, cache_size=16,
+                      clutter_variants=0, clutter_fraction=0.0, volume_reference_m3=30.0)
+    trainer = Trainer(cfg, tmp_path, BoxRoomSource(), progress=False)
+    trainer.run()
+    assert trainer.volume_scale == 2.0 and len(trainer.history) == 2
+    with np.load(tmp_path / CACHE_NAME) as cache:
+        assert cache['points'].shape[0] == 32
+    saved = yaml.safe_load((tmp_path / 'config.yaml').read_text())['train']
+    assert (saved['epochs'], saved['cache_size']) == (1, 16)  # the config as given
+    meta = ObservationModel.load(tmp_path / 'model.pt').metadata['training']
+    assert (meta['epochs'], meta['volume_scale'], meta['cache_size']) == (2, 2.0, 32)
+    again = Trainer(cfg, tmp_path, BoxRoomSource(), resume=True, progress=False)
+    again.run()  # resumed at epoch 2 of 2: nothing left, the rule is not applied twice
+    assert len(again.history) == 2

@@ -25,7 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--config', help='YAML config file resolved on top of the defaults')
     p.add_argument('--set', nargs='*', default=[], metavar='SECTION.KEY=VALUE',
                    help='config overrides, e.g. model.head=diffusion train.lr=3e-4')
-    p.add_argument('--epochs', type=int, help='shortcut for --set train.epochs=N')
+    p.add_argument('--epochs', type=int,
+                   help='shortcut for --set train.epochs=N (for a building up to '
+                   'train.volume_reference_m3; larger ones get up to '
+                   'train.volume_scale_max x as many)')
     p.add_argument('--steps-per-epoch', type=int, help='shortcut for train.steps_per_epoch')
     p.add_argument('--resume', action='store_true', help='continue from DIR/checkpoint.pt')
     p.add_argument('--json', action='store_true', help='print a JSON summary on stdout')
