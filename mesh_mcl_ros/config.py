@@ -427,6 +427,12 @@ class FilterConfig:
     #: Recall@1 m 0.942 vs 0.897 (seed 1: 0.930 vs 0.815), with map_weight 0.05.
     map_kappa_s2r: float = 0.5
     map_inject_k: int = 100
+    #: Map mode: this share of every MoG component's weight goes to copies of it on the
+    #: other storeys of its vertical line, the same height above their floors, and this
+    #: share of the injected poses is moved there (``filter.storeys``; beyond the paper: on
+    #: self-similar floors the model's storey is hardly better than chance, its x, y much
+    #: better, and the map tells the storeys apart over a walk). 0 switches it off.
+    map_inject_storeys: float = 0.5
     map_inject_sigma_xy_m: float = 2.5
     map_inject_sigma_yaw_deg: float = 3.0
     #: Beam model: ``map_beams`` scan beams per update; range sigma ``map_sigma_m +

@@ -258,13 +258,15 @@ class Localizer:
         self._identity_extrinsic = bool(np.allclose(self.extrinsic, geometry.IDENTITY))
         #: the map mesh (``mesh.MeshMap``) for the map likelihood and the registration
         self.mesh_map = mesh_map
-        map_model = None
+        map_model = hedge = None
         if mesh_map is not None and config.filter.map_likelihood:
             from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+            from mesh_mcl_ros.filter.storeys import storey_hedge
 
             map_model = BeamLikelihood(mesh_map, config.filter, rng)
+            hedge = storey_hedge(mesh_map, config)
         self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng,
-                                     map_model=map_model)
+                                     map_model=map_model, storey_hedge=hedge)
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
         self.counters = Counters()
         self._reset_lock = threading.Lock()

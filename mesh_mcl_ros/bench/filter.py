@@ -16,8 +16,10 @@
   ``dbscan_grid_ms_p50`` on the same converged particle set, side by side.
 * ``map_likelihood_ms_p50``: the beam likelihood of map mode (``filter.map_likelihood``:
   ``filter.map_beams`` beams of a simulated scan cast from N = 1000 particles, one Open3D call);
-  ``filter_step_map_ms_p50``: a whole map-mode step (``map_inject_k`` scattered injection) on
-  the same particles, next to ``filter_part_weigh_resample_inject_ms_p50`` of the paper's.
+  ``filter_step_map_ms_p50``: a whole map-mode step (``map_inject_k`` scattered injection,
+  the storey hedge of ``filter.storeys``) on the same particles, next to
+  ``filter_part_weigh_resample_inject_ms_p50`` of the paper's and
+  ``filter_step_map_no_storeys_ms_p50`` (the same step without the hedge).
 * ``refine_ms_p50``: one scan-to-mesh registration (``refine``: ``refine.num_points`` of a
   4096-point scan, from 0.2 m / 2 deg off) in the apartment; ``refine_error_m`` its median
   position error after registration.
@@ -172,6 +174,7 @@ def _map_mode(cfg: Config, building, pf, mog, repeats: int) -> dict[str, float]:
     """Median ms of the map likelihood and of a map-mode step on the filter's particles."""
     from mesh_mcl_ros.filter import ParticleFilter
     from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+    from mesh_mcl_ros.filter.storeys import storey_hedge
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 
     rng = np.random.default_rng(5)
@@ -179,16 +182,23 @@ def _map_mode(cfg: Config, building, pf, mog, repeats: int) -> dict[str, float]:
     scan = sim.scan_batch(building.sampler.sample(1, rng), rng, cfg.preprocess)[0]
     lik = BeamLikelihood(building.mesh_map, cfg.filter, rng)
     state = pf.particles.copy()
-    mapped = ParticleFilter(cfg.filter, cfg.motion, building.sampler.sample, rng,
-                            map_model=lik)
+    hedge = storey_hedge(building.mesh_map, cfg)
+    filters = {'filter_step_map_ms_p50': ParticleFilter(
+        cfg.filter, cfg.motion, building.sampler.sample, rng, map_model=lik,
+        storey_hedge=hedge)}
+    if hedge is not None:   # the same step without the storey hedge, side by side
+        filters['filter_step_map_no_storeys_ms_p50'] = ParticleFilter(
+            cfg.filter, cfg.motion, building.sampler.sample, rng, map_model=lik)
 
-    def step() -> None:
+    def step(mapped) -> None:
         mapped.particles, mapped.weights = state.copy(), np.full(len(state), 1 / len(state))
         mapped.step(geometry.IDENTITY, 0.0, mog, scan)
 
-    return {'map_likelihood_ms_p50': median_ms(lambda: lik.log_likelihood(state, scan),
-                                               repeats),
-            'filter_step_map_ms_p50': median_ms(step, repeats)}
+    out = {'map_likelihood_ms_p50': median_ms(lambda: lik.log_likelihood(state, scan),
+                                              repeats)}
+    for key, mapped in filters.items():
+        out[key] = median_ms(lambda: step(mapped), repeats)
+    return out
 
 
 def _refine(cfg: Config, repeats: int) -> dict[str, float]:

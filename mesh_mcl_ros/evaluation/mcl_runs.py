@@ -87,11 +87,13 @@ def make_filter(method: Method, cfg: Config, init_sampler: InitSampler,
     beam likelihood in the mesh (``filter.map_likelihood``)."""
     from mesh_mcl_ros.filter import ParticleFilter
     from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+    from mesh_mcl_ros.filter.storeys import storey_hedge
 
     fc = filter_config(method, cfg.filter, **filter_changes)
-    map_model = BeamLikelihood(mesh_map, fc, rng) \
-        if fc.map_likelihood and mesh_map is not None else None
-    return ParticleFilter(fc, cfg.motion, init_sampler, rng, map_model=map_model)
+    mapped = fc.map_likelihood and mesh_map is not None
+    map_model = BeamLikelihood(mesh_map, fc, rng) if mapped else None
+    return ParticleFilter(fc, cfg.motion, init_sampler, rng, map_model=map_model,
+                          storey_hedge=storey_hedge(mesh_map, cfg, fc) if mapped else None)
 
 
 def yaw_error_deg(pose: np.ndarray, truth: np.ndarray) -> float:

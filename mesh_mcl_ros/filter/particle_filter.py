@@ -11,7 +11,9 @@ One :meth:`ParticleFilter.step` per scan reads like the algorithm::
 
 With no observation (``mog=None``) only the motion model runs. With a ``map_model``
 (:class:`~mesh_mcl_ros.filter.map_likelihood.BeamLikelihood`) and the scan's points, the
-weights are also multiplied by the scan's likelihood in the mesh at every particle.
+weights are also multiplied by the scan's likelihood in the mesh at every particle, and
+with a ``storey_hedge`` (:mod:`~mesh_mcl_ros.filter.storeys`) the MoG is hedged over the
+storeys before it weighs and injects.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ class ParticleFilter:
     """
 
     def __init__(self, cfg: FilterConfig, motion: MotionConfig, init_sampler: InitSampler,
-                 rng: np.random.Generator, map_model=None) -> None:
+                 rng: np.random.Generator, map_model=None, storey_hedge=None) -> None:
         if cfg.num_particles < 1:
             raise ConfigError(f'filter.num_particles must be >= 1, got {cfg.num_particles}')
         if not 0.0 <= cfg.kappa_s2r <= 1.0:
@@ -58,6 +60,12 @@ class ParticleFilter:
         self.rng = rng
         #: ``log_likelihood(particles, points) -> (N,)`` or None (the paper's MoG weights).
         self.map_model = map_model
+        #: map mode: ``move(poses, rng)`` puts injected poses on other storeys
+        #: (:class:`~mesh_mcl_ros.filter.storeys.StoreyHedge`, ``filter.map_inject_storeys``)
+        self.storey_hedge = storey_hedge
+        if not 0.0 <= cfg.map_inject_storeys <= 1.0:
+            raise ConfigError(f'filter.map_inject_storeys must lie in [0, 1], got '
+                              f'{cfg.map_inject_storeys}')
         #: whether the last update used the map likelihood (``filter.map_min_inliers``)
         self.map_used = False
         #: whether the last estimate had converged (``Estimate.converged``)
@@ -121,10 +129,18 @@ class ParticleFilter:
         ``points`` ``(P, 3)`` the scan (sensor frame), used by the map likelihood."""
         self.predict(delta, dt_s)
         if mog is not None:
-            self.update(mog, points)
+            self.update(self.hedged(mog), points)
             self.resample()
             self.inject(mog)
         return self.estimate()
+
+    def hedged(self, mog: MoG) -> MoG:
+        """Map mode with a ``storey_hedge``: ``mog`` with ``filter.map_inject_storeys`` of
+        its weight on copies of its components on the other storeys (``filter.storeys``),
+        what :meth:`step` weighs with; otherwise ``mog`` itself."""
+        if self.storey_hedge is None or self.map_model is None:
+            return mog
+        return self.storey_hedge.widen(mog, self.cfg.map_inject_storeys)
 
     def predict(self, delta: np.ndarray, dt_s: float) -> None:
         """Motion model (``filter.motion``)."""
@@ -169,7 +185,8 @@ class ParticleFilter:
         """Replace the positions of ``filter.inject_k`` random particles by the MoG means
         (highest weight first) -- and their yaws by the components' headings when the MoG
         has them and ``filter.inject_heading`` is on; returns their indices. In map mode,
-        ``filter.map_inject_k`` poses scattered around the means (``map_inject_sigma_*``)."""
+        ``filter.map_inject_k`` poses scattered around the means (``map_inject_sigma_*``),
+        ``filter.map_inject_storeys`` of them moved to other storeys (``filter.storeys``)."""
         order = np.argsort(-np.asarray(mog.weights, float), kind='stable')
         yaws = getattr(mog, 'yaws', None)
         yaws = np.asarray(yaws)[order] if yaws is not None and self.cfg.inject_heading \
@@ -179,8 +196,15 @@ class ParticleFilter:
             return inject_means(self.particles, np.asarray(mog.means)[order], c.inject_k,
                                 self.rng, yaws)
         k = c.map_inject_k if c.inject_k > 0 else 0   # inject_k = 0 switches injection off
-        return inject_means(self.particles, np.asarray(mog.means)[order], k, self.rng, yaws,
-                            c.map_inject_sigma_xy_m, np.deg2rad(c.map_inject_sigma_yaw_deg))
+        chosen = inject_means(self.particles, np.asarray(mog.means)[order], k, self.rng, yaws,
+                              c.map_inject_sigma_xy_m, np.deg2rad(c.map_inject_sigma_yaw_deg))
+        if self.storey_hedge is not None and c.map_inject_storeys > 0 and len(chosen):
+            # the chosen particles are random ones, the means assigned in turn: the first
+            # share holds every mean
+            hedged = chosen[:int(round(c.map_inject_storeys * len(chosen)))]
+            self.particles[hedged] = self.storey_hedge.move(self.particles[hedged],
+                                                            self.rng)[0]
+        return chosen
 
     def estimate(self) -> Estimate:
         """DBSCAN estimate of the current particle set (``filter.estimate``)."""

@@ -93,7 +93,7 @@ def find_floors(mesh_map: MeshMap, cfg: FloorConfig) -> tuple[np.ndarray, np.nda
     chunks = range(0, len(grid), RAYS_PER_CHUNK)
     for start in tqdm(chunks, desc='floors', unit='chunk', disable=len(chunks) < 2):
         xy = grid[start:start + RAYS_PER_CHUNK]
-        p, c = _floors_of_lines(mesh_map, xy, z0, cfg, cos_slope)
+        p, c, _ = _floors_of_lines(mesh_map, xy, z0, cfg, cos_slope)
         points.append(p)
         clearances.append(c)
     pts, clear = np.concatenate(points), np.concatenate(clearances)
@@ -116,14 +116,30 @@ def extract_floors(mesh_map: MeshMap, cfg: FloorConfig) -> np.ndarray:
     return find_floors(mesh_map, cfg)[0]
 
 
+def floors_on_lines(mesh_map: MeshMap, xy: np.ndarray, cfg: FloorConfig
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The standable floors (module docstring's rules) on vertical lines through ``xy``
+    ``(L, 2)``: ``line (M,)`` int64 index into ``xy`` and ``z (M,)`` float64 floor height,
+    metres, ascending within a line."""
+    _check_cfg(cfg)
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if len(xy) == 0:
+        return np.empty(0, np.int64), np.empty(0)
+    z0 = mesh_map.bounds[1, 2] + RAY_START_ABOVE_M
+    pts, _, line = _floors_of_lines(mesh_map, xy, z0, cfg,
+                                    np.cos(np.deg2rad(cfg.max_slope_deg)))
+    return line, pts[:, 2]
+
+
 def _floors_of_lines(mesh_map: MeshMap, xy: np.ndarray, z0: float, cfg: FloorConfig,
-                     cos_slope: float) -> tuple[np.ndarray, np.ndarray]:
+                     cos_slope: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Floor points ``(M, 3)``, their clearances ``(M,)`` and line indices ``(M,)``."""
     n = len(xy)
     origins = np.column_stack([xy, np.full(n, z0)])
     down = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (n, 3))
     ray, t, face = mesh_map.list_intersections(origins, down)
     if len(ray) == 0:
-        return np.empty((0, 3)), np.empty(0)
+        return np.empty((0, 3)), np.empty(0), np.empty(0, np.int64)
     # Bottom-up along each line: list_intersections sorts by ray then distance from the top.
     order = np.lexsort((-t, ray))
     ray, z, nz = ray[order], z0 - t[order], mesh_map.face_normals[face[order], 2]
@@ -150,15 +166,16 @@ def _floors_of_lines(mesh_map: MeshMap, xy: np.ndarray, z0: float, cfg: FloorCon
     if cfg.check_normals:
         next_up = np.r_[has_up[1:], False]
         ok &= standable & ~has_down & ~next_up
-    pts = np.column_stack([xy[g_ray[ok]], g_top[ok]])
+    line = g_ray[ok]
+    pts = np.column_stack([xy[line], g_top[ok]])
     clearance = clearance[ok]
     if (cfg.check_normals or cfg.min_enclosing_hits > 0) and len(pts):
         back, front = probe_hits(mesh_map, pts + np.array([0.0, 0.0, PROBE_HEIGHT_M]))
         keep = back + front >= cfg.min_enclosing_hits
         if cfg.check_normals:
             keep &= ~(back > front)
-        pts, clearance = pts[keep], clearance[keep]
-    return pts, clearance
+        pts, clearance, line = pts[keep], clearance[keep], line[keep]
+    return pts, clearance, line
 
 
 def probe_hits(mesh_map: MeshMap, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,141 @@
+"""Map-mode injection on the other storeys (filter.storeys, filter.map_inject_storeys)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from meshes import scan_at
+import numpy as np
+import pytest
+import trimesh
+
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import Config, FilterConfig
+from mesh_mcl_ros.errors import ConfigError
+from mesh_mcl_ros.filter import ParticleFilter
+from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+from mesh_mcl_ros.filter.storeys import storey_hedge, StoreyHedge
+from mesh_mcl_ros.geometry import quat_from_yaw
+from mesh_mcl_ros.mesh.floors import floors_on_lines
+from mesh_mcl_ros.mesh.scene import MeshMap
+from mesh_mcl_ros.model.mog import MoG
+
+PITCH = 3.0     # storey pitch: 0.25 m slabs, 2.75 m clear
+
+
+def solid(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    box = trimesh.creation.box(extents=hi - lo)
+    box.apply_translation((lo + hi) / 2)
+    return box
+
+
+def two_storeys() -> MeshMap:
+    """Two 10 x 6 m storeys of solid slabs and walls, alike but for one pillar each (storey
+    0 at (-2, -1), storey 1 at (2, 1)): the same x, y gives nearly the same scan on both."""
+    parts = []
+    for level in range(3):
+        top = level * PITCH
+        parts.append(solid([-5.2, -3.2, top - 0.25], [5.2, 3.2, top]))
+    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0))):
+        z0, z1 = level * PITCH, level * PITCH + PITCH - 0.25
+        parts += [solid([-5.2, -3.2, z0], [-5.0, 3.2, z1]), solid([5.0, -3.2, z0], [5.2, 3.2, z1]),
+                  solid([-5.0, -3.2, z0], [5.0, -3.0, z1]), solid([-5.0, 3.0, z0], [5.0, 3.2, z1]),
+                  solid([pillar[0] - 0.3, pillar[1] - 0.3, z0],
+                        [pillar[0] + 0.3, pillar[1] + 0.3, z1])]
+    return MeshMap.from_trimesh(trimesh.util.concatenate(parts))
+
+
+@pytest.fixture(scope='module')
+def building() -> MeshMap:
+    return two_storeys()
+
+
+def pose(x, y, z, yaw=0.0) -> np.ndarray:
+    return np.concatenate([[x, y, z], quat_from_yaw(np.array([yaw]))[0]])
+
+
+def test_floors_on_lines_lists_the_standable_floors_of_each_line(building):
+    line, z = floors_on_lines(building, np.array([[1.0, 1.0], [20.0, 0.0], [-2.0, -1.0]]),
+                              Config().floors)
+    # line 0: both storeys (the roof has nothing above it); line 1 is outside; line 2 runs
+    # through storey 0's pillar, so only storey 1 is standable there
+    assert line.tolist() == [0, 0, 2]
+    np.testing.assert_allclose(z, [0.0, PITCH, PITCH], atol=1e-6)
+
+
+def test_hedge_moves_a_pose_to_the_other_storey_at_the_same_height(building, rng):
+    hedge = StoreyHedge(building, Config().floors, height_m=0.7)
+    poses = np.array([pose(1.0, 1.0, 0.75, 0.3), pose(1.0, 1.0, PITCH + 0.6),
+                      pose(20.0, 0.0, 0.7)])
+    moved, flag = hedge.move(poses, rng)
+    assert flag.tolist() == [True, True, False]
+    np.testing.assert_allclose(moved[:, 2], [PITCH + 0.75, 0.6, 0.7])
+    np.testing.assert_array_equal(moved[:, :2], poses[:, :2])
+    np.testing.assert_array_equal(moved[:, 3:], poses[:, 3:])   # heading kept
+
+
+def test_injection_puts_the_configured_share_on_other_storeys(building, rng):
+    cfg = FilterConfig(num_particles=1000, map_inject_k=200, map_inject_sigma_xy_m=0.0,
+                       map_inject_storeys=0.25)
+    sampler = lambda n, r: np.tile(pose(0.0, 0.0, 0.7), (n, 1))  # noqa: E731
+    pf = ParticleFilter(cfg, Config().motion, sampler, rng, map_model=object(),
+                        storey_hedge=storey_hedge(building, Config(), cfg))
+    mog = MoG(np.array([[1.0, 1.0, 0.7]]), np.array([[0.5, 0.5]]), np.array([1.0]), 0.9,
+              yaws=np.array([0.2]), yaw_sigma=0.1, groups=np.array([0]))
+    idx = pf.inject(mog)
+    z = pf.particles[idx, 2]
+    assert len(idx) == 200 and int(np.sum(np.isclose(z, PITCH + 0.7))) == 50
+    assert int(np.sum(np.isclose(z, 0.7))) == 150
+    off = dataclasses.replace(cfg, map_inject_storeys=0.0)
+    assert storey_hedge(building, Config(), off) is None
+    with pytest.raises(ConfigError, match='map_inject_storeys'):
+        ParticleFilter(dataclasses.replace(cfg, map_inject_storeys=1.5), Config().motion,
+                       sampler, rng)
+
+
+def test_a_model_sure_of_the_wrong_storey_is_overruled_only_with_the_hedge(building):
+    """The MoG puts the robot at the right x, y and heading but one storey too low at every
+    scan; the map tells the storeys apart by their pillars. Map mode without the hedge
+    follows the model to the wrong storey, with it the filter finds the right one."""
+    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
+    rng = np.random.default_rng(3)
+    scans = [scan_at(building, truth[:3], 0.4, rng) for _ in range(15)]
+    mog = MoG(np.array([truth[:3] - [0.0, 0.0, PITCH]]), np.array([[0.5, 0.5]]),
+              np.array([1.0]), 0.9, yaws=np.array([0.4]), yaw_sigma=np.radians(10.0),
+              groups=np.array([0]))
+
+    def ground_floor(n, r):  # the initial cloud, all on storey 0
+        xy = np.column_stack([r.uniform(-4.5, 4.5, n), r.uniform(-2.5, 2.5, n)])
+        return np.column_stack([xy, np.full(n, 0.7), quat_from_yaw(r.uniform(-np.pi, np.pi, n))])
+
+    z = {}
+    for share in (0.0, 0.5):
+        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20, map_inject_storeys=share)
+        r = np.random.default_rng(7)
+        pf = ParticleFilter(cfg, Config().motion, ground_floor, r,
+                            map_model=BeamLikelihood(building, cfg, r),
+                            storey_hedge=storey_hedge(building, Config(), cfg))
+        for scan in scans:
+            est = pf.step(geometry.IDENTITY.copy(), 0.0, mog, scan)
+        z[share] = float(est.position[2])
+        if share:
+            assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3
+    assert abs(z[0.0] - 0.7) < 0.3             # the model's storey
+    assert abs(z[0.5] - truth[2]) < 0.3        # the right one
+
+
+def test_widened_mog_keeps_x_y_and_heading_and_spreads_the_storey(building):
+    hedge = StoreyHedge(building, Config().floors, height_m=0.7)
+    mog = MoG(np.array([[1.0, 1.0, 0.7], [20.0, 0.0, 0.7]]), np.array([[0.5, 0.3]] * 2),
+              np.array([0.8, 0.2]), 0.9, yaws=np.array([0.2, 1.0]), yaw_sigma=0.1,
+              groups=np.array([0, 1]))
+    wide = hedge.widen(mog, 0.5)
+    np.testing.assert_allclose(wide.means, [[1.0, 1.0, 0.7], [1.0, 1.0, PITCH + 0.7],
+                                            [20.0, 0.0, 0.7]])
+    np.testing.assert_allclose(wide.weights, [0.4, 0.4, 0.2])   # outside: no other storey
+    assert wide.yaws.tolist() == [0.2, 0.2, 1.0] and wide.groups.tolist() == [0, 0, 1]
+    assert wide.beta == mog.beta and hedge.widen(mog, 0.0) is mog
+    up = pose(1.0, 1.0, PITCH + 0.7, 0.2)[None]
+    assert wide.log_likelihood(up[:, :3], np.array([0.2]))[0] > \
+        mog.log_likelihood(up[:, :3], np.array([0.2]))[0] + 10.0
