@@ -212,6 +212,7 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
                      'radius_m': ev.recovery_radius_m, 'inject_k': cfg.filter.inject_k},
         'snapshot_method': snap_method,
         'map_likelihood': bool(cfg.filter.map_likelihood),
+        'map_inject_storeys': float(cfg.filter.map_inject_storeys),
         'elapsed_s': round(time.perf_counter() - t0, 2),
     }
     info.update(meta or {})

@@ -83,7 +83,9 @@ def test_results_page_add_shows_the_joined_rows_and_both_commands(halves, tmp_pa
                               '--add', f'apartment={tmp_path / "extra"}',
                               '--out', str(out)]) == 0
     text = out.read_text()
-    assert 'evaluate decoder_conf\nevaluate decoder diffusion' in text
+    # (the committed apartment run predates the storey hedge: its commands switch it off)
+    assert ('evaluate decoder_conf --set filter.map_inject_storeys=0\n'
+            'evaluate decoder diffusion --set filter.map_inject_storeys=0') in text
     assert 'in 2 calls on the same queries' in text
     # the diffusion row of Table I comes from the second call: Recall@1 m 0.07
     assert '| **ours (apartment)** | Diffusion | ' in text

@@ -90,3 +90,14 @@ def test_curves_without_training_logs_is_an_error(tmp_path):
                            '--out', str(tmp_path / 'p.md')])
     assert e.value.code == 2
     assert not (tmp_path / 'c.png').exists()
+
+
+def test_runs_older_than_the_storey_hedge_regenerate_with_it_off():
+    from mesh_mcl_ros.evaluation.results_page import regenerate_commands
+    old = {'command': 'mesh-mcl evaluate --world site --model m.pt --json'}
+    assert regenerate_commands(old) == [old['command'] + ' --set filter.map_inject_storeys=0']
+    joined = {'commands': ['mesh-mcl evaluate --world x --set eval.seed=2 --json']}
+    assert regenerate_commands(joined) == [
+        'mesh-mcl evaluate --world x --set filter.map_inject_storeys=0 eval.seed=2 --json']
+    new = {'command': 'mesh-mcl evaluate --world site', 'map_inject_storeys': 0.5}
+    assert regenerate_commands(new) == ['mesh-mcl evaluate --world site']
