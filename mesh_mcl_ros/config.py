@@ -427,12 +427,23 @@ class FilterConfig:
     #: Recall@1 m 0.942 vs 0.897 (seed 1: 0.930 vs 0.815), with map_weight 0.05.
     map_kappa_s2r: float = 0.5
     map_inject_k: int = 100
-    #: Map mode: this share of every MoG component's weight goes to copies of it on the
-    #: other storeys of its vertical line, the same height above their floors, and this
-    #: share of the injected poses is moved there (``filter.storeys``; beyond the paper: on
-    #: self-similar floors the model's storey is hardly better than chance, its x, y much
-    #: better, and the map tells the storeys apart over a walk). 0 switches it off.
+    #: Map mode: besides the ``map_inject_k`` poses, this share as many more are injected,
+    #: each on another storey of its vertical line, the same height above that floor
+    #: (``filter.storeys``; beyond the paper: on self-similar floors the model's storey is
+    #: hardly better than chance, its x, y much better, and the map tells the storeys apart
+    #: over a walk). 0 switches it off. Chosen on evaluation seed 2, same queries, three
+    #: filter seeds each, map-mode Recall@1 m Continuous / Reinit: stairwell (plain
+    #: decoder) 0.58 / 0.44 -> 0.72 / 0.48; apartment (shipped model) 0.90 / 0.76 -> 0.89 /
+    #: 0.79. Moving half of the 100 instead of adding 50 cost the apartment Reinit 0.83 ->
+    #: 0.77 in one run. 1.0 not tried.
     map_inject_storeys: float = 0.5
+    #: Map mode: this share of every MoG component's weight goes to copies of it on the
+    #: other storeys of its line (``StoreyHedge.widen``): the filter can then overrule a
+    #: model that is sure of the wrong storey (``test/test_filter_storeys.py``), but it also
+    #: discounts a model that knows it. Measured on seed 2 with 0.5 (and half the injected
+    #: poses moved), one run each: stairwell Continuous 0.60 -> 0.67, Reinit 0.42 -> 0.35;
+    #: apartment 0.94 -> 0.92, Reinit 0.83 -> 0.65. Off by default.
+    map_storey_weight: float = 0.0
     map_inject_sigma_xy_m: float = 2.5
     map_inject_sigma_yaw_deg: float = 3.0
     #: Beam model: ``map_beams`` scan beams per update; range sigma ``map_sigma_m +

@@ -1,4 +1,5 @@
-"""Map-mode injection on the other storeys (filter.storeys, filter.map_inject_storeys)."""
+"""Map mode hedges the model's storey (filter.storeys: filter.map_inject_storeys,
+filter.map_storey_weight)."""
 
 from __future__ import annotations
 
@@ -75,7 +76,7 @@ def test_hedge_moves_a_pose_to_the_other_storey_at_the_same_height(building, rng
     np.testing.assert_array_equal(moved[:, 3:], poses[:, 3:])   # heading kept
 
 
-def test_injection_puts_the_configured_share_on_other_storeys(building, rng):
+def test_injection_adds_the_configured_share_on_other_storeys(building, rng):
     cfg = FilterConfig(num_particles=1000, map_inject_k=200, map_inject_sigma_xy_m=0.0,
                        map_inject_storeys=0.25)
     sampler = lambda n, r: np.tile(pose(0.0, 0.0, 0.7), (n, 1))  # noqa: E731
@@ -85,19 +86,23 @@ def test_injection_puts_the_configured_share_on_other_storeys(building, rng):
               yaws=np.array([0.2]), yaw_sigma=0.1, groups=np.array([0]))
     idx = pf.inject(mog)
     z = pf.particles[idx, 2]
-    assert len(idx) == 200 and int(np.sum(np.isclose(z, PITCH + 0.7))) == 50
-    assert int(np.sum(np.isclose(z, 0.7))) == 150
+    # the model's 200 poses as without the hedge, and a quarter as many more upstairs
+    assert len(idx) == 250 and int(np.sum(np.isclose(z, PITCH + 0.7))) == 50
+    assert int(np.sum(np.isclose(z, 0.7))) == 200
     off = dataclasses.replace(cfg, map_inject_storeys=0.0)
     assert storey_hedge(building, Config(), off) is None
+    assert storey_hedge(building, Config(), dataclasses.replace(off, map_storey_weight=0.3))
     with pytest.raises(ConfigError, match='map_inject_storeys'):
         ParticleFilter(dataclasses.replace(cfg, map_inject_storeys=1.5), Config().motion,
                        sampler, rng)
 
 
-def test_a_model_sure_of_the_wrong_storey_is_overruled_only_with_the_hedge(building):
+def test_a_model_sure_of_the_wrong_storey_is_overruled_only_with_the_widened_weights(building):
     """The MoG puts the robot at the right x, y and heading but one storey too low at every
     scan; the map tells the storeys apart by their pillars. Map mode without the hedge
-    follows the model to the wrong storey, with it the filter finds the right one."""
+    follows the model to the wrong storey, and so does the injection alone (the default:
+    the MoG term outweighs the map for the other storey); with map_storey_weight the
+    filter finds the right one."""
     truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
     rng = np.random.default_rng(3)
     scans = [scan_at(building, truth[:3], 0.4, rng) for _ in range(15)]
@@ -110,19 +115,21 @@ def test_a_model_sure_of_the_wrong_storey_is_overruled_only_with_the_hedge(build
         return np.column_stack([xy, np.full(n, 0.7), quat_from_yaw(r.uniform(-np.pi, np.pi, n))])
 
     z = {}
-    for share in (0.0, 0.5):
-        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20, map_inject_storeys=share)
+    for inject, weight in ((0.0, 0.0), (0.5, 0.0), (0.5, 0.5)):
+        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20,
+                           map_inject_storeys=inject, map_storey_weight=weight)
         r = np.random.default_rng(7)
         pf = ParticleFilter(cfg, Config().motion, ground_floor, r,
                             map_model=BeamLikelihood(building, cfg, r),
                             storey_hedge=storey_hedge(building, Config(), cfg))
         for scan in scans:
             est = pf.step(geometry.IDENTITY.copy(), 0.0, mog, scan)
-        z[share] = float(est.position[2])
-        if share:
+        z[inject, weight] = float(est.position[2])
+        if weight:
             assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3
-    assert abs(z[0.0] - 0.7) < 0.3             # the model's storey
-    assert abs(z[0.5] - truth[2]) < 0.3        # the right one
+    assert abs(z[0.0, 0.0] - 0.7) < 0.3            # the model's storey
+    assert abs(z[0.5, 0.0] - 0.7) < 0.3            # still: injection alone is not enough
+    assert abs(z[0.5, 0.5] - truth[2]) < 0.3       # the right one
 
 
 def test_widened_mog_keeps_x_y_and_heading_and_spreads_the_storey(building):

@@ -12,8 +12,8 @@ One :meth:`ParticleFilter.step` per scan reads like the algorithm::
 With no observation (``mog=None``) only the motion model runs. With a ``map_model``
 (:class:`~mesh_mcl_ros.filter.map_likelihood.BeamLikelihood`) and the scan's points, the
 weights are also multiplied by the scan's likelihood in the mesh at every particle, and
-with a ``storey_hedge`` (:mod:`~mesh_mcl_ros.filter.storeys`) the MoG is hedged over the
-storeys before it weighs and injects.
+with a ``storey_hedge`` (:mod:`~mesh_mcl_ros.filter.storeys`) injection (and, with
+``filter.map_storey_weight``, the weighting) hedges the model's storey.
 """
 
 from __future__ import annotations
@@ -63,9 +63,9 @@ class ParticleFilter:
         #: map mode: ``move(poses, rng)`` puts injected poses on other storeys
         #: (:class:`~mesh_mcl_ros.filter.storeys.StoreyHedge`, ``filter.map_inject_storeys``)
         self.storey_hedge = storey_hedge
-        if not 0.0 <= cfg.map_inject_storeys <= 1.0:
-            raise ConfigError(f'filter.map_inject_storeys must lie in [0, 1], got '
-                              f'{cfg.map_inject_storeys}')
+        for key in ('map_inject_storeys', 'map_storey_weight'):
+            if not 0.0 <= getattr(cfg, key) <= 1.0:
+                raise ConfigError(f'filter.{key} must lie in [0, 1], got {getattr(cfg, key)}')
         #: whether the last update used the map likelihood (``filter.map_min_inliers``)
         self.map_used = False
         #: whether the last estimate had converged (``Estimate.converged``)
@@ -135,12 +135,12 @@ class ParticleFilter:
         return self.estimate()
 
     def hedged(self, mog: MoG) -> MoG:
-        """Map mode with a ``storey_hedge``: ``mog`` with ``filter.map_inject_storeys`` of
+        """Map mode with a ``storey_hedge``: ``mog`` with ``filter.map_storey_weight`` of
         its weight on copies of its components on the other storeys (``filter.storeys``),
         what :meth:`step` weighs with; otherwise ``mog`` itself."""
         if self.storey_hedge is None or self.map_model is None:
             return mog
-        return self.storey_hedge.widen(mog, self.cfg.map_inject_storeys)
+        return self.storey_hedge.widen(mog, self.cfg.map_storey_weight)
 
     def predict(self, delta: np.ndarray, dt_s: float) -> None:
         """Motion model (``filter.motion``)."""
@@ -186,7 +186,8 @@ class ParticleFilter:
         (highest weight first) -- and their yaws by the components' headings when the MoG
         has them and ``filter.inject_heading`` is on; returns their indices. In map mode,
         ``filter.map_inject_k`` poses scattered around the means (``map_inject_sigma_*``),
-        ``filter.map_inject_storeys`` of them moved to other storeys (``filter.storeys``)."""
+        and ``filter.map_inject_storeys`` x as many more put on other storeys
+        (``filter.storeys``)."""
         order = np.argsort(-np.asarray(mog.weights, float), kind='stable')
         yaws = getattr(mog, 'yaws', None)
         yaws = np.asarray(yaws)[order] if yaws is not None and self.cfg.inject_heading \
@@ -196,12 +197,13 @@ class ParticleFilter:
             return inject_means(self.particles, np.asarray(mog.means)[order], c.inject_k,
                                 self.rng, yaws)
         k = c.map_inject_k if c.inject_k > 0 else 0   # inject_k = 0 switches injection off
-        chosen = inject_means(self.particles, np.asarray(mog.means)[order], k, self.rng, yaws,
-                              c.map_inject_sigma_xy_m, np.deg2rad(c.map_inject_sigma_yaw_deg))
-        if self.storey_hedge is not None and c.map_inject_storeys > 0 and len(chosen):
-            # the chosen particles are random ones, the means assigned in turn: the first
-            # share holds every mean
-            hedged = chosen[:int(round(c.map_inject_storeys * len(chosen)))]
+        extra = int(round(c.map_inject_storeys * k)) if self.storey_hedge is not None else 0
+        chosen = inject_means(self.particles, np.asarray(mog.means)[order], k + extra,
+                              self.rng, yaws, c.map_inject_sigma_xy_m,
+                              np.deg2rad(c.map_inject_sigma_yaw_deg))
+        if extra and len(chosen) > k:
+            # the extra poses (means assigned in turn, as to the first k) go to other storeys
+            hedged = chosen[k:]
             self.particles[hedged] = self.storey_hedge.move(self.particles[hedged],
                                                             self.rng)[0]
         return chosen

@@ -5,15 +5,19 @@ scan on storey 2 then looks like one at the same x, y on storey 3, and the learn
 which has to pick one, is right about the storey hardly more often than chance (the
 stairwell's confidence decoder: 45 % of its place-recognition estimates on the right one of
 three storeys, while 94 % lie within 4 m). Its x, y and heading are much better than its
-storey. In map mode the filter therefore hedges the storey twice:
+storey. In map mode the filter therefore hedges the storey:
 
-* weighting (:meth:`StoreyHedge.widen`): ``filter.map_inject_storeys`` of every MoG
-  component's weight goes to copies of it on the other storeys of its vertical line.
-  Without this the MoG term, a few decimetres wide in z, outweighs whatever the map says
-  for another storey (``test/test_filter_storeys.py``: with the injection alone the filter
-  stayed on the model's wrong storey);
-* injection (:meth:`StoreyHedge.move`): the same share of the poses it injects is moved to
-  another storey.
+* injection (:meth:`StoreyHedge.move`, ``filter.map_inject_storeys``, on by default): next
+  to the ``filter.map_inject_k`` poses around the model's means it injects that share as
+  many more on other storeys (the model's own proposals are not thinned: moving half of
+  them instead measured worse on the apartment, where the model knows its storey);
+* weighting (:meth:`StoreyHedge.widen`, ``filter.map_storey_weight``, off by default): that
+  share of every MoG component's weight goes to copies of it on the other storeys of its
+  vertical line. With the injection alone a model that is sure of the wrong storey keeps
+  the filter there (the MoG term, a few decimetres wide in z, outweighs what the map says
+  for another storey; ``test/test_filter_storeys.py``), but the trained models are rarely
+  that sure, and the widening also discounts a model that knows its storey: on evaluation
+  seed 2 it cost the apartment's Reinit Recall@1 m 0.83 -> 0.65 (``FilterConfig``).
 
 "Another storey" is a standable floor (``mesh.floors``' rules: 2-10 m free above it, facing
 up, not inside a solid) on the vertical line through the point, at least
@@ -105,8 +109,8 @@ class StoreyHedge:
 
 def storey_hedge(mesh_map, cfg: Config, fc: FilterConfig | None = None) -> StoreyHedge | None:
     """The map-mode hedge of ``cfg`` (``fc``: its filter section as edited by the caller);
-    None when ``filter.map_inject_storeys`` is 0."""
+    None when ``filter.map_inject_storeys`` and ``filter.map_storey_weight`` are 0."""
     fc = cfg.filter if fc is None else fc
-    if fc.map_inject_storeys <= 0:
+    if fc.map_inject_storeys <= 0 and fc.map_storey_weight <= 0:
         return None
     return StoreyHedge(mesh_map, cfg.floors, cfg.poses.height_mean_m)
