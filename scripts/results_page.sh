@@ -22,6 +22,7 @@ cd "$(dirname "$0")/.."
     --train "stairwell, diffusion (ablation)=docs/training/stairwell_diffusion/train_log.csv" \
     --train "stairwell, plain decoder (ablation)=docs/training/stairwell_plain/train_log.csv" \
     --train "site, decoder_conf=docs/training/site/train_log.csv" \
+    --train "site, decoder_conf, before the size rule=docs/training/site_fixed_steps/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf=docs/training/stairwell_identical_storeys/train_log.csv" \
     --train "stairwell (identical storeys), decoder_conf, separate heads (ablation)=docs/training/stairwell_separate/train_log.csv" \
     --link "hall=![recall curves](hall/recall_curves.png) ![beta](hall/beta_error_decoder_conf.png) ![particles](hall/particles_storey0.png)" \
