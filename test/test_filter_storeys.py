@@ -31,14 +31,14 @@ def solid(lo, hi) -> trimesh.Trimesh:
     return box
 
 
-def two_storeys() -> MeshMap:
+def two_storeys(levels: int = 2) -> MeshMap:
     """Two 10 x 6 m storeys of solid slabs and walls, alike but for one pillar each (storey
     0 at (-2, -1), storey 1 at (2, 1)): the same x, y gives nearly the same scan on both."""
     parts = []
-    for level in range(3):
+    for level in range(levels + 1):
         top = level * PITCH
         parts.append(solid([-5.2, -3.2, top - 0.25], [5.2, 3.2, top]))
-    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0))):
+    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0)))[:levels]:
         z0, z1 = level * PITCH, level * PITCH + PITCH - 0.25
         parts += [solid([-5.2, -3.2, z0], [-5.0, 3.2, z1]), solid([5.0, -3.2, z0], [5.2, 3.2, z1]),
                   solid([-5.0, -3.2, z0], [5.0, -3.0, z1]), solid([-5.0, 3.0, z0], [5.0, 3.2, z1]),
@@ -146,3 +146,22 @@ def test_widened_mog_keeps_x_y_and_heading_and_spreads_the_storey(building):
     up = pose(1.0, 1.0, PITCH + 0.7, 0.2)[None]
     assert wide.log_likelihood(up[:, :3], np.array([0.2]))[0] > \
         mog.log_likelihood(up[:, :3], np.array([0.2]))[0] + 10.0
+
+
+def test_a_single_storey_building_filters_exactly_as_without_the_hedge():
+    one = two_storeys(levels=1)
+    cfg = FilterConfig(num_particles=300, map_inject_k=60)
+    mog = MoG(np.array([[1.0, 1.0, 0.7], [-3.0, 0.5, 0.7]]), np.array([[0.5, 0.5]] * 2),
+              np.array([0.7, 0.3]), 0.9, yaws=np.array([0.2, 1.0]), yaw_sigma=0.1,
+              groups=np.array([0, 1]))
+    sampler = lambda n, r: np.column_stack(  # noqa: E731
+        [r.uniform(-4, 4, (n, 2)), np.full(n, 0.7), quat_from_yaw(r.uniform(-3, 3, n))])
+    runs = []
+    for hedge in (storey_hedge(one, Config(), cfg), None):
+        r = np.random.default_rng(9)
+        pf = ParticleFilter(cfg, Config().motion, sampler, r, map_model=object(),
+                            storey_hedge=hedge)
+        runs.append((pf.inject(mog), pf.particles.copy(), r.random()))
+    assert runs[0][0].tolist() == runs[1][0].tolist() and len(runs[0][0]) == 60
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2]    # the same random stream afterwards

@@ -197,16 +197,34 @@ class ParticleFilter:
             return inject_means(self.particles, np.asarray(mog.means)[order], c.inject_k,
                                 self.rng, yaws)
         k = c.map_inject_k if c.inject_k > 0 else 0   # inject_k = 0 switches injection off
+        means = np.asarray(mog.means)[order]
+        sigma_yaw = np.deg2rad(c.map_inject_sigma_yaw_deg)
+        chosen = inject_means(self.particles, means, k, self.rng, yaws,
+                              c.map_inject_sigma_xy_m, sigma_yaw)
         extra = int(round(c.map_inject_storeys * k)) if self.storey_hedge is not None else 0
-        chosen = inject_means(self.particles, np.asarray(mog.means)[order], k + extra,
-                              self.rng, yaws, c.map_inject_sigma_xy_m,
-                              np.deg2rad(c.map_inject_sigma_yaw_deg))
-        if extra and len(chosen) > k:
-            # the extra poses (means assigned in turn, as to the first k) go to other storeys
-            hedged = chosen[k:]
-            self.particles[hedged] = self.storey_hedge.move(self.particles[hedged],
-                                                            self.rng)[0]
+        if extra > 0 and len(chosen):
+            chosen = np.concatenate([chosen, self._inject_other_storeys(
+                chosen, means, yaws, extra, c.map_inject_sigma_xy_m, sigma_yaw)])
         return chosen
+
+    def _inject_other_storeys(self, taken: np.ndarray, means: np.ndarray,
+                              yaws: np.ndarray | None, extra: int, sigma_xy: float,
+                              sigma_yaw: float) -> np.ndarray:
+        """``extra`` more poses around the means that have another storey on their line,
+        on particles not in ``taken``, each moved to another storey (``filter.storeys``);
+        returns the indices of the moved ones. No random draw at all when no mean has one
+        (a single-storey building filters exactly as without the hedge)."""
+        movable = np.flatnonzero([len(dz) > 0 for dz in self.storey_hedge.shifts(means)])
+        rest = np.setdiff1d(np.arange(len(self.particles)), taken)
+        if len(movable) == 0 or len(rest) == 0:
+            return np.empty(0, np.int64)
+        sub = self.particles[rest]
+        idx = inject_means(sub, means[movable], extra, self.rng,
+                           None if yaws is None else yaws[movable], sigma_xy, sigma_yaw)
+        poses, moved = self.storey_hedge.move(sub[idx], self.rng)
+        out = rest[idx[moved]]
+        self.particles[out] = poses[moved]
+        return out
 
     def estimate(self) -> Estimate:
         """DBSCAN estimate of the current particle set (``filter.estimate``)."""
