@@ -433,8 +433,8 @@ class FilterConfig:
     #: hardly better than chance, its x, y much better, and the map tells the storeys apart
     #: over a walk). 0 switches it off. Chosen on evaluation seed 2, same queries, three
     #: filter seeds each, map-mode Recall@1 m Continuous / Reinit: stairwell (plain
-    #: decoder) 0.58 / 0.44 -> 0.72 / 0.48; apartment (shipped model) 0.90 / 0.76 -> 0.89 /
-    #: 0.79. Moving half of the 100 instead of adding 50 cost the apartment Reinit 0.83 ->
+    #: decoder) 0.58 / 0.44 -> 0.68 / 0.43; apartment (shipped model) 0.90 / 0.76 -> 0.89 /
+    #: 0.76. Moving half of the 100 instead of adding 50 cost the apartment Reinit 0.83 ->
     #: 0.77 in one run. 1.0 not tried.
     map_inject_storeys: float = 0.5
     #: Map mode: this share of every MoG component's weight goes to copies of it on the
