@@ -25,7 +25,7 @@ from typing import Any
 SAME_QUERIES_KEYS = ('dataset', 'world', 'mesh', 'mesh_fingerprint', 'as_built', 'quick', 'seed',
                      'num_trajectories', 'steps_per_trajectory', 'num_queries', 'rate_hz',
                      'reinit_every', 'reinit_scored_steps', 'recovery', 'query_sensor',
-                     'map_likelihood', 'map_inject_storeys')
+                     'map_likelihood', 'map_inject_storeys', 'map_storey_weight')
 
 
 class MergeError(ValueError):
