@@ -141,6 +141,8 @@ train:
   weight_decay: 0.01
   gate_loss: detached
   wta_weight: 0.0
+  volume_reference_m3: 1250.0
+  volume_scale_max: 2.0
 motion:
   trans_per_m: 0.1
   trans_per_s: 0.05
@@ -165,6 +167,8 @@ filter:
   map_likelihood: true
   map_kappa_s2r: 0.5
   map_inject_k: 100
+  map_inject_storeys: 0.5
+  map_storey_weight: 0.0
   map_inject_sigma_xy_m: 2.5
   map_inject_sigma_yaw_deg: 3.0
   map_beams: 64
