@@ -20,7 +20,8 @@ from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.evaluate import evaluate
 from mesh_mcl_ros.evaluation import make_query_sequences
 from mesh_mcl_ros.evaluation.recovery import wrong_position
-from mesh_mcl_ros.evaluation.report import write_outputs, write_plots
+from mesh_mcl_ros.evaluation.mcl_runs import ModeRun
+from mesh_mcl_ros.evaluation.report import walk_errors, write_outputs, write_plots
 from mesh_mcl_ros.evaluation.sequences import storey_of
 from mesh_mcl_ros.mesh import Building
 from mesh_mcl_ros.model import MoG
@@ -237,7 +238,7 @@ def test_outputs_tables_and_pngs(setup, tmp_path):
     assert any(name.startswith('beta_error_decoder_conf') for name in pngs)
     visited = set(storey_of(result.queries, [0.0, STOREY], cfg.poses.height_mean_m).tolist())
     assert {f'particles_storey{j}.png' for j in visited} <= set(pngs)
-    assert 'recall_curves.png' in pngs
+    assert 'recall_curves.png' in pngs and 'walk_errors.png' in pngs
     for name in pngs:
         img = np.asarray(Image.open(tmp_path / name).convert('RGB')).astype(np.int64)
         assert img.shape[0] > 200 and img.shape[1] > 200
@@ -315,3 +316,24 @@ def test_recall_curves_keep_one_colour_per_method_and_leave_the_curves_uncovered
     w, h = Image.open(path).size
     # the shared legend adds a strip under the panels
     assert h > 0.8 * w / 2 * 1.05
+
+
+def test_walk_errors_mark_the_steps_on_a_wrong_storey():
+    """The walk-error figure's data: per walk the scored steps, their errors and which
+    estimates sit on another storey than the truth (the x, y may be right)."""
+    from types import SimpleNamespace
+    h = 0.7
+    truth = np.array([[1.0, 1.0, h], [1.5, 1.0, h], [2.0, 1.0, STOREY + h]])
+    est = np.array([[1.0, 1.2, STOREY + h], [1.5, 1.0, h], [2.0, 1.0, h]])
+    err = np.linalg.norm(est - truth, axis=1)
+    run = ModeRun(steps=[np.array([1, 2, 3])], errors=[err], estimates=[est], truths=[truth])
+    bare = ModeRun(steps=[np.array([1])], errors=[np.array([0.0])])    # no estimates kept
+    result = SimpleNamespace(snapshot_method='decoder_conf',
+                             continuous={'decoder_conf': run, 'decoder_conf+map': bare,
+                                         'random': run})
+    walks = walk_errors(result, [0.0, STOREY], h)
+    assert list(walks) == ['decoder_conf']
+    ((steps, errors, wrong),) = walks['decoder_conf']
+    assert steps.tolist() == [1, 2, 3]
+    assert errors == pytest.approx([np.hypot(0.2, STOREY), 0.0, STOREY])
+    assert wrong.tolist() == [True, False, True]

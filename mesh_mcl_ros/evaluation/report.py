@@ -174,7 +174,8 @@ def write_outputs(out_dir: str | Path, results: dict[str, Any], cfg: Config, com
 def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]:
     """The run's PNGs (names relative to ``out_dir``): ``beta_error_<method>.png`` (Fig. 5) for
     the confidence model (else the first MoG model), ``particles_storey<j>.png`` per storey
-    the queries visit (Continuous-mode snapshots), and ``recall_curves.png``."""
+    the queries visit (Continuous-mode snapshots), ``recall_curves.png`` and ``walk_errors.png``
+    (the snapshot method's Continuous error per step and walk, wrong storeys marked)."""
     from mesh_mcl_ros.plots import eval_plots
 
     out = Path(out_dir)
@@ -206,4 +207,26 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
          'MCL reinit': {m: r.all_errors() for m, r in result.reinit.items()}},
         {m: _label(m) for m in [*result.methods, *result.continuous]}, cfg.eval.recall_radii_m)
     names.append('recall_curves.png')
+    walks = walk_errors(result, heights, height)
+    if walks:
+        eval_plots.plot_walk_errors(out / 'walk_errors.png', walks,
+                                    {m: _label(m) for m in walks}, cfg.eval.plot_error_max_m)
+        names.append('walk_errors.png')
     return names
+
+
+def walk_errors(result, floor_heights, sensor_height_m: float) -> dict[str, list]:
+    """``{method: [(steps, errors, wrong_storey) per walk]}`` of the Continuous runs of the
+    snapshot method and its map-mode row (``plots.eval_plots.plot_walk_errors``); empty
+    when the runs kept no estimates."""
+    out = {}
+    for m in (result.snapshot_method, f'{result.snapshot_method}+map'):
+        run = result.continuous.get(m)
+        if run is None or len(run.estimates) != len(run.errors):
+            continue
+        out[m] = [(steps, errors,
+                   storey_of(est, floor_heights, sensor_height_m)
+                   != storey_of(truth, floor_heights, sensor_height_m))
+                  for steps, errors, est, truth in zip(run.steps, run.errors, run.estimates,
+                                                       run.truths)]
+    return out

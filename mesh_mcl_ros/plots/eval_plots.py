@@ -5,6 +5,8 @@
 * :func:`plot_particle_snapshots`: per storey the trajectory, the particles and the estimate
   at a few steps of the *Continuous* run.
 * :func:`plot_recall_curves`: recall versus radius per method (place recognition and MCL).
+* :func:`plot_walk_errors`: per walk the position error of the *Continuous* run step by step,
+  steps whose estimate is on the wrong storey marked -- when a filter finds the storey.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ LEGEND_COLUMNS = 2
 #: Marker sizes (points^2) of queries and particles.
 QUERY_SIZE = 14.0
 PARTICLE_SIZE = 2.0
+#: Width and height (inches) of one walk's row in the walk-error figure.
+WALK_ROW_IN = (9.0, 1.6)
 
 
 def _on_storey(positions: np.ndarray, storey_ids: np.ndarray, j: int) -> np.ndarray:
@@ -144,6 +148,48 @@ def plot_recall_curves(path: str | Path, panels: Mapping[str, Mapping[str, np.nd
     if handles:
         fig.legend([handles[m] for m in methods], [labels.get(m, m) for m in methods],
                    loc='lower center', ncol=LEGEND_COLUMNS, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
+    fig.savefig(path, dpi=DPI)
+    return Path(path)
+
+
+def plot_walk_errors(path: str | Path, walks: Mapping[str, Sequence[tuple[np.ndarray,
+                                                                          np.ndarray,
+                                                                          np.ndarray]]],
+                     labels: Mapping[str, str] | None = None, max_error_m: float = 4.0,
+                     radius_m: float = 1.0) -> Path:
+    """One row per walk: the position error (clipped to ``max_error_m``) against the step,
+    one line per method, and a cross on every step whose estimate is on the wrong storey.
+
+    walks: ``{method: [(steps (S,), errors (S,) m, wrong_storey (S,) bool) per walk]}``, every
+    method with the same walks; ``radius_m`` is drawn as a dotted line (the recall radius)."""
+    labels = labels or {}
+    _, colours, styles = curve_styles({'walks': walks})
+    n = max((len(w) for w in walks.values()), default=0)
+    if n == 0:
+        raise ValueError('plot_walk_errors needs at least one walk')
+    fig = Figure(figsize=(WALK_ROW_IN[0], WALK_ROW_IN[1] * n + LEGEND_ROW_IN))
+    axes = [fig.add_subplot(n, 1, i + 1) for i in range(n)]
+    handles = {}
+    for method, per_walk in walks.items():
+        for ax, (steps, errors, wrong) in zip(axes, per_walk):
+            steps, wrong = np.asarray(steps), np.asarray(wrong, bool)
+            e = np.minimum(np.asarray(errors, float), max_error_m)
+            (line,) = ax.plot(steps, e, color=colours[method], linestyle=styles[method],
+                              linewidth=1.0, label=labels.get(method, method))
+            ax.scatter(steps[wrong], e[wrong], marker='x', s=10, color=colours[method],
+                       linewidths=0.8)
+            handles.setdefault(method, line)
+    for i, ax in enumerate(axes):
+        ax.axhline(radius_m, color='0.6', linestyle=':', linewidth=0.8)
+        ax.set_ylim(0.0, max_error_m * 1.05)
+        ax.set_ylabel(f'walk {i}\nerror [m]', fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel('step (x: estimate on a wrong storey)')
+    axes[0].set_title(f'MCL Continuous: position error per step (clipped at {max_error_m:g} m)')
+    bottom = LEGEND_ROW_IN / fig.get_figheight()
+    fig.legend([handles[m] for m in walks], [labels.get(m, m) for m in walks],
+               loc='lower center', ncol=LEGEND_COLUMNS, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     fig.savefig(path, dpi=DPI)
     return Path(path)
