@@ -330,8 +330,9 @@ def test_walk_errors_mark_the_steps_on_a_wrong_storey():
     bare = ModeRun(steps=[np.array([1])], errors=[np.array([0.0])])    # no estimates kept
     result = SimpleNamespace(snapshot_method='decoder_conf',
                              continuous={'decoder_conf': run, 'decoder_conf+map': bare,
-                                         'random': run})
-    walks = walk_errors(result, [0.0, STOREY], h)
+                                         'random': run},
+                             floor_heights=np.array([0.0, STOREY]), sensor_height_m=h)
+    walks = walk_errors(result)
     assert list(walks) == ['decoder_conf']
     ((steps, errors, wrong),) = walks['decoder_conf']
     assert steps.tolist() == [1, 2, 3]

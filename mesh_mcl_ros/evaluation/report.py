@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.evaluation.methods import METHOD_LABELS
@@ -207,7 +208,7 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
          'MCL reinit': {m: r.all_errors() for m, r in result.reinit.items()}},
         {m: _label(m) for m in [*result.methods, *result.continuous]}, cfg.eval.recall_radii_m)
     names.append('recall_curves.png')
-    walks = walk_errors(result, heights, height)
+    walks = walk_errors(result)
     if walks:
         eval_plots.plot_walk_errors(out / 'walk_errors.png', walks,
                                     {m: _label(m) for m in walks}, cfg.eval.plot_error_max_m)
@@ -215,18 +216,21 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
     return names
 
 
-def walk_errors(result, floor_heights, sensor_height_m: float) -> dict[str, list]:
+def walk_errors(result) -> dict[str, list]:
     """``{method: [(steps, errors, wrong_storey) per walk]}`` of the Continuous runs of the
     snapshot method and its map-mode row (``plots.eval_plots.plot_walk_errors``); empty
-    when the runs kept no estimates."""
+    when the runs kept no estimates. Storeys as in the ``right_storey`` column
+    (``result.floor_heights``, ``result.sensor_height_m``)."""
+    h = result.floor_heights
     out = {}
     for m in (result.snapshot_method, f'{result.snapshot_method}+map'):
         run = result.continuous.get(m)
         if run is None or len(run.estimates) != len(run.errors):
             continue
         out[m] = [(steps, errors,
-                   storey_of(est, floor_heights, sensor_height_m)
-                   != storey_of(truth, floor_heights, sensor_height_m))
+                   np.zeros(len(errors), bool) if h is None else
+                   storey_of(est, h, result.sensor_height_m)
+                   != storey_of(truth, h, result.sensor_height_m))
                   for steps, errors, est, truth in zip(run.steps, run.errors, run.estimates,
                                                        run.truths)]
     return out
