@@ -461,6 +461,18 @@ class FilterConfig:
     #: an as-built change in front of the sensor; weighing by it then only scatters the
     #: particles). While searching it is always used. 0: never left out.
     map_min_inliers: float = 0.7
+    #: Map mode: besides the ``map_beams`` random beams, read this many more where the
+    #: cloud's modes disagree (``filter.beam_focus``; beyond the paper: two storeys of the
+    #: stairwell differ in 2-3 % of the beams, so 64 random ones hardly tell them apart).
+    #: The modes: up to ``map_focus_modes`` best-weighted particles ``map_focus_sep_m``
+    #: apart; the candidates: ``map_focus_candidates`` other beams of the scan, cast from
+    #: every mode; a beam separates two modes when their ranges differ by more than
+    #: ``map_focus_min_sigmas`` x sigma(r). 0 switches it off.
+    map_focus_beams: int = 0
+    map_focus_candidates: int = 2048
+    map_focus_modes: int = 8
+    map_focus_sep_m: float = 1.0
+    map_focus_min_sigmas: float = 2.0
 
 
 @dataclass

@@ -38,3 +38,30 @@ def scan_at(mesh_map: MeshMap, position, yaw: float, rng: np.random.Generator,
     pose = np.concatenate([np.asarray(position, float)[None], quat_from_yaw(np.array([yaw]))],
                           axis=1)
     return sim.scan_batch(pose, rng, cfg.preprocess)[0]
+
+
+PITCH = 3.0     # storey pitch: 0.25 m slabs, 2.75 m clear
+
+
+def solid(lo, hi) -> trimesh.Trimesh:
+    """A solid box from corner ``lo`` to corner ``hi``."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    box = trimesh.creation.box(extents=hi - lo)
+    box.apply_translation((lo + hi) / 2)
+    return box
+
+
+def two_storeys(levels: int = 2) -> MeshMap:
+    """Two 10 x 6 m storeys of solid slabs and walls, alike but for one pillar each (storey
+    0 at (-2, -1), storey 1 at (2, 1)): the same x, y gives nearly the same scan on both."""
+    parts = []
+    for level in range(levels + 1):
+        top = level * PITCH
+        parts.append(solid([-5.2, -3.2, top - 0.25], [5.2, 3.2, top]))
+    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0)))[:levels]:
+        z0, z1 = level * PITCH, level * PITCH + PITCH - 0.25
+        parts += [solid([-5.2, -3.2, z0], [-5.0, 3.2, z1]), solid([5.0, -3.2, z0], [5.2, 3.2, z1]),
+                  solid([-5.0, -3.2, z0], [5.0, -3.0, z1]), solid([-5.0, 3.0, z0], [5.0, 3.2, z1]),
+                  solid([pillar[0] - 0.3, pillar[1] - 0.3, z0],
+                        [pillar[0] + 0.3, pillar[1] + 0.3, z1])]
+    return MeshMap.from_trimesh(trimesh.util.concatenate(parts))

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from meshes import scan_at
+from meshes import PITCH, scan_at, two_storeys
 import numpy as np
 import pytest
-import trimesh
 
 from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config, FilterConfig
@@ -20,31 +19,6 @@ from mesh_mcl_ros.geometry import quat_from_yaw
 from mesh_mcl_ros.mesh.floors import floors_on_lines
 from mesh_mcl_ros.mesh.scene import MeshMap
 from mesh_mcl_ros.model.mog import MoG
-
-PITCH = 3.0     # storey pitch: 0.25 m slabs, 2.75 m clear
-
-
-def solid(lo, hi) -> trimesh.Trimesh:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    box = trimesh.creation.box(extents=hi - lo)
-    box.apply_translation((lo + hi) / 2)
-    return box
-
-
-def two_storeys(levels: int = 2) -> MeshMap:
-    """Two 10 x 6 m storeys of solid slabs and walls, alike but for one pillar each (storey
-    0 at (-2, -1), storey 1 at (2, 1)): the same x, y gives nearly the same scan on both."""
-    parts = []
-    for level in range(levels + 1):
-        top = level * PITCH
-        parts.append(solid([-5.2, -3.2, top - 0.25], [5.2, 3.2, top]))
-    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0)))[:levels]:
-        z0, z1 = level * PITCH, level * PITCH + PITCH - 0.25
-        parts += [solid([-5.2, -3.2, z0], [-5.0, 3.2, z1]), solid([5.0, -3.2, z0], [5.2, 3.2, z1]),
-                  solid([-5.0, -3.2, z0], [5.0, -3.0, z1]), solid([-5.0, 3.0, z0], [5.0, 3.2, z1]),
-                  solid([pillar[0] - 0.3, pillar[1] - 0.3, z0],
-                        [pillar[0] + 0.3, pillar[1] + 0.3, z1])]
-    return MeshMap.from_trimesh(trimesh.util.concatenate(parts))
 
 
 @pytest.fixture(scope='module')

@@ -64,6 +64,18 @@ def test_other_queries_are_refused(halves, key, value):
         merge_results(base, extra)
 
 
+def test_a_field_older_runs_lack_counts_as_the_value_they_ran_with(halves):
+    """A run from before ``map_focus_beams`` existed merges with a later one that recorded
+    it off (0), and is refused next to one that had it on."""
+    _, base, extra = halves
+    base['meta'].pop('map_focus_beams', None)
+    extra['meta']['map_focus_beams'] = 0
+    assert 'diffusion' in merge_results(base, extra)['place_recognition']
+    extra['meta']['map_focus_beams'] = 64
+    with pytest.raises(MergeError, match=r'meta.map_focus_beams differs \(0 vs 64\)'):
+        merge_results(base, extra)
+
+
 def test_runs_without_a_shared_row_are_refused(halves):
     _, base, extra = halves
     for rows in [extra['place_recognition'], extra['recovery'], *extra['mcl'].values()]:

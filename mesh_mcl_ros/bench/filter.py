@@ -19,7 +19,10 @@
   ``filter_step_map_ms_p50``: a whole map-mode step (``map_inject_k`` scattered injection,
   the storey hedge of ``filter.storeys``) on the same particles, next to
   ``filter_part_weigh_resample_inject_ms_p50`` of the paper's and
-  ``filter_step_map_no_storeys_ms_p50`` (the same step without the hedge).
+  ``filter_step_map_no_storeys_ms_p50`` (the same step without the hedge);
+  ``map_likelihood_focus_ms_p50`` / ``filter_step_map_focus_ms_p50``: the same with the
+  focus beams of ``filter.beam_focus`` (``filter.map_focus_beams``, 64 when that is 0),
+  next to ``filter_step_map_no_focus_ms_p50`` (the configured step without them).
 * ``refine_ms_p50``: one scan-to-mesh registration (``refine``: ``refine.num_points`` of a
   4096-point scan, from 0.2 m / 2 deg off) in the apartment; ``refine_error_m`` its median
   position error after registration.
@@ -194,8 +197,22 @@ def _map_mode(cfg: Config, building, pf, mog, repeats: int) -> dict[str, float]:
         mapped.particles, mapped.weights = state.copy(), np.full(len(state), 1 / len(state))
         mapped.step(geometry.IDENTITY, 0.0, mog, scan)
 
+    # the focus beams (filter.beam_focus) side by side: on with the configured count, or 64
+    focus_cfg = dataclasses.replace(cfg.filter,
+                                    map_focus_beams=cfg.filter.map_focus_beams or 64)
+    plain_cfg = dataclasses.replace(cfg.filter, map_focus_beams=0)
+    focus = BeamLikelihood(building.mesh_map, focus_cfg, rng)
+    prior = np.zeros(len(state))
+    filters['filter_step_map_focus_ms_p50'] = ParticleFilter(
+        focus_cfg, cfg.motion, building.sampler.sample, rng, map_model=focus,
+        storey_hedge=hedge)
+    filters['filter_step_map_no_focus_ms_p50'] = ParticleFilter(
+        plain_cfg, cfg.motion, building.sampler.sample, rng,
+        map_model=BeamLikelihood(building.mesh_map, plain_cfg, rng), storey_hedge=hedge)
     out = {'map_likelihood_ms_p50': median_ms(lambda: lik.log_likelihood(state, scan),
-                                              repeats)}
+                                              repeats),
+           'map_likelihood_focus_ms_p50': median_ms(
+               lambda: focus.log_likelihood(state, scan, log_prior=prior), repeats)}
     for key, mapped in filters.items():
         out[key] = median_ms(lambda: step(mapped), repeats)
     return out

@@ -25,7 +25,11 @@ from typing import Any
 SAME_QUERIES_KEYS = ('dataset', 'world', 'mesh', 'mesh_fingerprint', 'as_built', 'quick', 'seed',
                      'num_trajectories', 'steps_per_trajectory', 'num_queries', 'rate_hz',
                      'reinit_every', 'reinit_scored_steps', 'recovery', 'query_sensor',
-                     'map_likelihood', 'map_inject_storeys', 'map_storey_weight')
+                     'map_likelihood', 'map_inject_storeys', 'map_storey_weight',
+                     'map_focus_beams')
+#: The value a run recorded before its field existed (what the code then did): such a run
+#: merges with a later one that records the same value.
+ABSENT_MEANS = {'map_storey_weight': 0.0, 'map_focus_beams': 0}
 
 
 class MergeError(ValueError):
@@ -64,9 +68,10 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
     """
     mb, me = base['meta'], extra['meta']
     for key in SAME_QUERIES_KEYS:
-        if not _equal(mb.get(key), me.get(key)):
-            raise MergeError(f'meta.{key} differs ({mb.get(key)!r} vs {me.get(key)!r}): the two '
-                             'evaluations did not score the same queries')
+        a, b = (m.get(key, ABSENT_MEANS.get(key)) for m in (mb, me))
+        if not _equal(a, b):
+            raise MergeError(f'meta.{key} differs ({a!r} vs {b!r}): the two evaluations did '
+                             'not score the same queries')
     out = copy.deepcopy(base)
     shared = 0
     tables = _tables(out)

@@ -164,7 +164,7 @@ class ParticleFilter:
         log_w = log_prior + log_observation_weights(log_p, kappa, n)
         self.map_used = False
         if self.map_model is not None and points is not None:
-            log_map = self.map_model.log_likelihood(self.particles, points)
+            log_map = self.map_model.log_likelihood(self.particles, points, log_prior=log_prior)
             inliers = getattr(self.map_model, 'last_inliers', None)
             # tracking (the last estimate converged) through a scan that fits nowhere: leave
             # the map term out rather than scatter the cloud; searching: always use it

@@ -1,0 +1,89 @@
+"""Beams that tell the filter's hypotheses apart (beyond the paper; ``filter.map_focus_*``).
+
+On self-similar floors the cloud splits into a few modes -- the same x, y on two or three
+storeys, or two rooms of the same plan -- whose scans agree in almost every beam: in the
+stairwell, two storeys differ in 2-3 % of the rays (the landing, the top floor's ceiling,
+a door). A random subset of ``filter.map_beams`` beams then holds one or two that separate
+them, and the map likelihood's per-step evidence for the right mode is a fraction of a nat:
+the filter sat up to 60 steps on a wrong storey (docs/results, ``walk_errors.png``).
+
+The focus pass spends ``filter.map_focus_beams`` more beams where the modes disagree, in
+the spirit of the active sensing of Fox, Burgard and Thrun (*Active Markov localization*,
+1998) but passive -- it chooses which of the measured beams to read, not where to look:
+
+1. the modes, by what the map says: the particle best weighted by its prior weight times the
+   random beams' likelihood (the MoG left out: it is the evidence in doubt), then
+   the next best at least ``filter.map_focus_sep_m`` from every mode taken, up to
+   ``filter.map_focus_modes`` (:func:`distinct_modes`);
+2. ``filter.map_focus_candidates`` beams of the scan (not among the random ones; the
+   default 2048 is every beam of a preprocessed scan) are cast from every mode (some 16,000
+   rays, against the 64,000 of the main pass);
+3. a candidate separates two modes when their map ranges along it differ by more than
+   ``filter.map_focus_min_sigmas`` x sigma(r); each pair counts by the product of its
+   modes' weights, so the pairs the random beams left in doubt count most (two storeys at
+   the same x, y: a fraction of a nat apart), pairs already told apart hardly (two x, y a
+   metre apart: several nats); the beams with the highest sum are read (ties broken at
+   random), and they score every particle with the same beam model.
+
+The choice depends on the mesh's ranges at the modes only, never on the measured range of
+a chosen beam, and the chosen beams are not among the random ones: each measurement still
+counts once, so the sum stays a (tempered) likelihood of the beams read.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def distinct_modes(positions: np.ndarray, log_w: np.ndarray, count: int,
+                   sep_m: float) -> np.ndarray:
+    """Indices (<= ``count``) of the best-weighted particles at least ``sep_m`` apart.
+
+    Greedy over ``log_w`` from the best: a particle is taken when it lies ``sep_m`` or more
+    from every one taken before (positions ``(N, 3)`` in metres)."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    order = np.argsort(-np.asarray(log_w, dtype=np.float64), kind='stable')
+    taken: list[int] = []
+    for i in order:
+        if len(taken) >= count:
+            break
+        if not np.isfinite(log_w[i]):
+            break
+        if not taken or np.min(np.linalg.norm(pos[taken] - pos[i], axis=1)) >= sep_m:
+            taken.append(int(i))
+    return np.asarray(taken, dtype=np.int64)
+
+
+def separating_beams(mesh_map, modes: np.ndarray, dirs: np.ndarray, sigma: np.ndarray,
+                     max_range_m: float, min_sigmas: float, count: int,
+                     rng: np.random.Generator, log_w: np.ndarray | None = None) -> np.ndarray:
+    """Indices (<= ``count``) of the candidate beams that separate the most mode pairs,
+    each pair counted by the product of its modes' weights ``softmax(log_w)`` (None: all
+    equal) -- the pairs the evidence so far leaves in doubt count most.
+
+    Args:
+        mesh_map: the map (``cast_fans``).
+        modes: ``(R, 7)`` poses (map frame), R >= 2.
+        dirs: ``(C, 3)`` unit beam directions, sensor frame.
+        sigma: ``(C,)`` range sigma of each beam, metres.
+        max_range_m: map ranges are clipped here (a miss reads as the maximum range).
+        min_sigmas: two modes are told apart by a beam when their ranges differ by more.
+        count: how many beams to return.
+        rng: breaks ties.
+        log_w: ``(R,)`` log weights of the modes.
+
+    Candidates that separate no pair are never returned (fewer than ``count`` then)."""
+    modes = np.asarray(modes, dtype=np.float64)
+    rot = Rotation.from_quat(modes[:, 3:]).as_matrix()                      # (R, 3, 3)
+    expected = mesh_map.cast_fans(modes[:, :3], np.einsum('nij,mj->nmi', rot, dirs))
+    expected = np.minimum(expected, max_range_m)                            # (R, C)
+    diff = np.abs(expected[:, None, :] - expected[None, :, :])              # (R, R, C)
+    p = np.ones(len(modes)) if log_w is None \
+        else np.exp(np.asarray(log_w, float) - np.max(log_w))
+    p = p / p.sum()
+    upper = np.triu(np.ones((len(modes), len(modes)), bool), k=1)
+    pair_w = np.outer(p, p)[upper]                                          # (pairs,)
+    score = pair_w @ (diff[upper] > min_sigmas * sigma[None, :])           # (C,)
+    best = np.lexsort((rng.random(len(score)), -score))[:count]             # random ties
+    return best[score[best] > 0]
