@@ -467,11 +467,15 @@ class FilterConfig:
     #: The modes: up to ``map_focus_modes`` best-weighted particles ``map_focus_sep_m``
     #: apart; the candidates: ``map_focus_candidates`` other beams of the scan, cast from
     #: every mode; a beam separates two modes when their ranges differ by more than
-    #: ``map_focus_min_sigmas`` x sigma(r). 0 switches it off.
+    #: ``map_focus_min_sigmas`` x sigma(r). 0 switches it off -- the default, because it
+    #: sharpens the storey where the map is right and amplifies the as-built edits where
+    #: those are what sets the storeys apart (measured in docs/studies/beam_focus: apartment
+    #: light 0.90 -> 0.81, none 0.93 -> 0.93; stairwell storey oracle 0.73 -> 0.85).
+    #: ``map_focus_sep_m`` 2.5 (about a storey) keeps the modes of one storey together.
     map_focus_beams: int = 0
     map_focus_candidates: int = 2048
     map_focus_modes: int = 8
-    map_focus_sep_m: float = 1.0
+    map_focus_sep_m: float = 2.5
     map_focus_min_sigmas: float = 2.0
 
 

@@ -193,7 +193,9 @@ def held_out_at_true_heading(model_path, src: BoxRoomSource, n: int = 24):
 def test_cpu_recipe_localises_scans_at_any_heading(tmp_path):
     # The heading-canonical recipe (issue 9): cached scans at random headings, shown
     # map-aligned; the exported file searches the heading, the map verification picks it.
-    cfg = tiny_config(steps_per_epoch=50, epochs=4, precision='auto', val_size=32,
+    # 8 x 50 steps: with 4 x 50 the share within 1 m was 0.38-0.42 on an AVX2 machine (fp32,
+    # and bf16 emulated) and passed only where the CPU has native bf16; 8 x 50 gave 0.83-0.92
+    cfg = tiny_config(steps_per_epoch=50, epochs=8, precision='auto', val_size=32,
                       cache_size=400, confidence_warmup_steps=50)
     cfg.model.sa_npoints = [128, 64, 32]
     cfg.heading.mode = 'walls'
@@ -216,7 +218,7 @@ def test_cpu_recipe_localises_scans_at_any_heading(tmp_path):
     found = [np.abs(np.angle(np.exp(1j * (model.candidate_yaws(model.prepare(s)) - t)))).min()
              for s, t in zip(scans, truth)]
     assert np.mean(np.degrees(found) < 5.0) >= 0.7, np.degrees(found)
-    # (which candidate wins needs a better-trained gate than 200 steps of a tiny network;
+    # (which candidate wins needs a better-trained gate than 400 steps of a tiny network;
     # the apartment model's figures are in docs/training/)
 
 

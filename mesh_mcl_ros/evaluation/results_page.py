@@ -179,6 +179,20 @@ def training_minutes(log_csv: Path) -> float:
         return sum(float(row['seconds']) for row in csv.DictReader(fh)) / 60.0
 
 
+#: What "reproducible" means here, measured (2026-12-21).
+REPRODUCIBILITY = (
+    'Same code, same machine: the same numbers to the last digit. Across machines they move: '
+    'the apartment command below, rerun on 2026-12-21 on a 2-core machine whose CPU has no '
+    'native bf16 (AVX2 only, so `model.inference_precision: auto` ran the encoder in fp32, '
+    'where these rows ran it in bf16), gave decoder_conf MCL Continuous 0.91 / 0.94 (paper '
+    'filter / map mode; this page: 0.92 / 0.93) and Reinit 0.85 / 0.83 (0.80 / 0.83); the '
+    'code of 2026-12-15 that wrote these rows gave exactly the same new numbers on that '
+    "machine. The simulation differs too (the random baseline's place-recognition error, "
+    'which involves no network, moves in its fourth digit). Read differences of a few '
+    'hundredths between machines as noise; the spread between filter seeds on one machine '
+    'is larger (docs/studies/beam_focus).')
+
+
 #: Columns of the learning-curve figure's legend (one entry per training log).
 CURVES_LEGEND_COLUMNS = 3
 
@@ -197,6 +211,8 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
            '"What these numbers do and do not show" at the end). C / R: Continuous / Reinit. '
            'Runs evaluated before map mode hedged the storey (`filter.map_inject_storeys`) '
            f'are regenerated with the hedge off: their commands end in `--set {NO_HEDGE}`.',
+           '',
+           REPRODUCIBILITY,
            '']
     if command:
         out += ['```bash', command, '```', '']

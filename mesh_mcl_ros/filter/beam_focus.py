@@ -28,6 +28,18 @@ the spirit of the active sensing of Fox, Burgard and Thrun (*Active Markov local
 The choice depends on the mesh's ranges at the modes only, never on the measured range of
 a chosen beam, and the chosen beams are not among the random ones: each measurement still
 counts once, so the sum stays a (tempered) likelihood of the beams read.
+
+What it does, measured (docs/studies/beam_focus, evaluation seed 2, light as-built unless
+said): per scan it works -- in the stairwell, for 100-particle clouds at the true x, y on
+each storey, the true storey's lead grows from a median 0.03 to 0.75 nat and the wrong
+storey wins 19 % of the scans instead of 45 %; in a filter whose MoG knows x, y but not the
+storey (the stairwell model's failure, as an oracle) map-mode Continuous Recall@1 m rises
+from 0.73 to 0.85 (5 filter seeds). With the shipped apartment model it costs: 0.90 -> 0.81
+(3 seeds), while with the as-built identical to the map it is neutral (0.93 -> 0.93): the
+beams that set two storeys apart are the partition walls and panels the as-built edits
+remove and add, and reading 64 of them amplifies the edit. It is therefore off by default,
+for buildings whose mesh is trusted where the storeys differ. Cost: a map-mode step 23 ->
+76 ms (``mesh-mcl bench --only filter``, site world, 1000 particles, 2 AVX2 cores).
 """
 
 from __future__ import annotations
@@ -76,7 +88,7 @@ def separating_beams(mesh_map, modes: np.ndarray, dirs: np.ndarray, sigma: np.nd
     Candidates that separate no pair are never returned (fewer than ``count`` then)."""
     modes = np.asarray(modes, dtype=np.float64)
     rot = Rotation.from_quat(modes[:, 3:]).as_matrix()                      # (R, 3, 3)
-    expected = mesh_map.cast_fans(modes[:, :3], np.einsum('nij,mj->nmi', rot, dirs))
+    expected = mesh_map.cast_fans(modes[:, :3], dirs @ rot.transpose(0, 2, 1))
     expected = np.minimum(expected, max_range_m)                            # (R, C)
     diff = np.abs(expected[:, None, :] - expected[None, :, :])              # (R, R, C)
     p = np.ones(len(modes)) if log_w is None \

@@ -145,7 +145,7 @@ class BeamLikelihood:
         particle."""
         c = self.cfg
         rot = Rotation.from_quat(particles[:, 3:]).as_matrix()          # (N, 3, 3)
-        world_dirs = np.einsum('nij,mj->nmi', rot, dirs)                 # (N, M, 3)
+        world_dirs = dirs @ rot.transpose(0, 2, 1)  # (N, M, 3); einsum: 10x slower
         expected = self.mesh_map.cast_fans(particles[:, :3], world_dirs)  # (N, M), inf: miss
         expected = np.minimum(expected, c.map_max_range_m)
         sigma = self.sigma(ranges)                                        # (M,)

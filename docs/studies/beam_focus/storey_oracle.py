@@ -1,0 +1,65 @@
+"""Map mode's storey choice in a world, without a trained model: every scan's MoG knows
+x, y (truth + N(0, XY_SIGMA)) and the heading but puts equal weight on every storey.
+usage: storey_oracle.py WORLD QSEED "variant;variant" FSEEDS [LEVEL]"""
+import sys, time
+import numpy as np
+from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.mesh import Building
+from mesh_mcl_ros.worlds import as_built, build_world
+from mesh_mcl_ros.evaluation import make_query_sequences
+from mesh_mcl_ros.evaluation.methods import Method, Predictions
+from mesh_mcl_ros.evaluation.mcl_runs import run_mode
+from mesh_mcl_ros.evaluation.sequences import storeys, storey_of
+from mesh_mcl_ros.commands.evaluate import SEQUENCE_STREAM
+from mesh_mcl_ros.model.mog import MoG
+from mesh_mcl_ros.geometry import yaw_of
+
+world, qseed = sys.argv[1], int(sys.argv[2])
+variants = [v.strip() for v in sys.argv[3].split(';')]
+fseeds = [int(s) for s in sys.argv[4].split(',')]
+level = sys.argv[5] if len(sys.argv) > 5 else 'light'
+XY_SIGMA = 0.5
+cfg = Config()
+cfg.set('eval.seed', qseed)
+mesh = build_world(world)
+mb = Building.from_mesh(mesh, cfg)
+qb = Building.from_mesh(as_built(mesh, level, qseed), cfg)
+seqs = make_query_sequences(qb, cfg, np.random.default_rng([qseed, SEQUENCE_STREAM]),
+                            progress=False)
+floors = storeys(mb)
+h = cfg.poses.height_mean_m
+rng = np.random.default_rng(0)
+mogs = []
+for seq in seqs:
+    ms = []
+    for t in range(len(seq)):
+        p = seq.truth[t]
+        own = floors[storey_of(p[None, :3], floors, h)[0]]
+        xy = p[:2] + rng.normal(0, XY_SIGMA, 2)
+        means = np.array([[xy[0], xy[1], p[2] - own + f] for f in floors])
+        yaw = float(yaw_of(p[None, 3:])[0]) + rng.normal(0, np.radians(5))
+        ms.append(MoG(means, np.tile([XY_SIGMA, 0.2], (len(floors), 1)),
+                      np.full(len(floors), 1 / len(floors)), beta=0.8,
+                      yaws=np.full(len(floors), yaw), yaw_sigma=0.2))
+    mogs.append(ms)
+preds = Predictions(mogs, [s.truth[:, :3] for s in seqs])
+method = Method('decoder_conf', None, True)
+print(f'{world}: {len(floors)} storeys, {len(seqs)} walks', flush=True)
+for v in variants:
+    c = Config()
+    c.set('eval.seed', qseed)
+    if v != 'default':
+        c = c.override(v.split(','))
+    out = []
+    for fs in fseeds:
+        t0 = time.time()
+        cont = run_mode(method, preds, seqs, c, mb.sampler.sample, fs, None, progress=False,
+                        mesh_map=mb.mesh_map)
+        e = cont.all_errors()
+        est, tru = cont.all_positions()
+        right = float(np.mean(storey_of(est, floors, h) == storey_of(tru, floors, h)))
+        out.append((float(np.mean(e < 1.0)), right))
+        print(f'  {v} fseed {fs}: map C R@1 {out[-1][0]:.3f} right storey {right:.3f} '
+              f'({time.time()-t0:.0f}s)', flush=True)
+    a = np.array(out)
+    print(f'{v}: map C {a[:,0].mean():.3f} storey {a[:,1].mean():.3f}', flush=True)
