@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from mesh_mcl_ros.config import Config, NoiseConfig
+from mesh_mcl_ros import geometry
+from mesh_mcl_ros.config import Config, FilterConfig, NoiseConfig
 from mesh_mcl_ros.geometry import quat_from_yaw
 from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 from mesh_mcl_ros.mesh.scene import MeshMap
+from mesh_mcl_ros.model.mog import MoG
 
 
 def l_room() -> trimesh.Trimesh:
@@ -65,3 +67,38 @@ def two_storeys(levels: int = 2) -> MeshMap:
                   solid([pillar[0] - 0.3, pillar[1] - 0.3, z0],
                         [pillar[0] + 0.3, pillar[1] + 0.3, z1])]
     return MeshMap.from_trimesh(trimesh.util.concatenate(parts))
+
+
+def pose(x, y, z, yaw=0.0) -> np.ndarray:
+    """A pose ``[x, y, z, qx, qy, qz, qw]`` with heading ``yaw`` (rad)."""
+    return np.concatenate([[x, y, z], quat_from_yaw(np.array([yaw]))[0]])
+
+
+def follow_a_model_one_storey_too_low(mesh_map: MeshMap, cfg: FilterConfig
+                                      ) -> tuple[np.ndarray, object]:
+    """In :func:`two_storeys`, 15 scans at the true pose on storey 1 while the MoG puts the
+    robot at the right x, y and heading on storey 0; a map-mode filter (``cfg``, with the
+    storey hedge) starts from a cloud spread over storey 0. Returns (truth pose, the last
+    estimate)."""
+    from mesh_mcl_ros.filter import ParticleFilter
+    from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+    from mesh_mcl_ros.filter.storeys import storey_hedge
+
+    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
+    rng = np.random.default_rng(3)
+    scans = [scan_at(mesh_map, truth[:3], 0.4, rng) for _ in range(15)]
+    mog = MoG(np.array([truth[:3] - [0.0, 0.0, PITCH]]), np.array([[0.5, 0.5]]),
+              np.array([1.0]), 0.9, yaws=np.array([0.4]), yaw_sigma=np.radians(10.0),
+              groups=np.array([0]))
+
+    def ground_floor(n, r):  # the initial cloud, all on storey 0
+        xy = np.column_stack([r.uniform(-4.5, 4.5, n), r.uniform(-2.5, 2.5, n)])
+        return np.column_stack([xy, np.full(n, 0.7), quat_from_yaw(r.uniform(-np.pi, np.pi, n))])
+
+    r = np.random.default_rng(7)
+    pf = ParticleFilter(cfg, Config().motion, ground_floor, r,
+                        map_model=BeamLikelihood(mesh_map, cfg, r),
+                        storey_hedge=storey_hedge(mesh_map, Config(), cfg))
+    for scan in scans:
+        est = pf.step(geometry.IDENTITY.copy(), 0.0, mog, scan)
+    return truth, est

@@ -5,25 +5,16 @@ from __future__ import annotations
 
 import dataclasses
 
-from meshes import PITCH, scan_at, two_storeys
+from meshes import follow_a_model_one_storey_too_low, PITCH, pose, scan_at, two_storeys
 import numpy as np
 import pytest
 import trimesh
 
-from mesh_mcl_ros import geometry
-from mesh_mcl_ros.config import Config, FilterConfig
+from mesh_mcl_ros.config import FilterConfig
 from mesh_mcl_ros.errors import ConfigError
-from mesh_mcl_ros.filter import ParticleFilter
 from mesh_mcl_ros.filter.beam_focus import distinct_modes, separating_beams
 from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
-from mesh_mcl_ros.filter.storeys import storey_hedge
-from mesh_mcl_ros.geometry import quat_from_yaw
 from mesh_mcl_ros.mesh.scene import MeshMap
-from mesh_mcl_ros.model.mog import MoG
-
-
-def pose(x, y, z, yaw=0.0) -> np.ndarray:
-    return np.concatenate([[x, y, z], quat_from_yaw(np.array([yaw]))[0]])
 
 
 @pytest.fixture(scope='module')
@@ -115,26 +106,10 @@ def test_focus_overrules_a_model_sure_of_the_wrong_storey(building):
     """The test_filter_storeys scenario: the MoG puts the robot one storey too low at every
     scan. With the storey hedge's injection alone the filter follows the model; with the
     focus beams as well it finds the right storey."""
-    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
-    rng = np.random.default_rng(3)
-    scans = [scan_at(building, truth[:3], 0.4, rng) for _ in range(15)]
-    mog = MoG(np.array([truth[:3] - [0.0, 0.0, PITCH]]), np.array([[0.5, 0.5]]),
-              np.array([1.0]), 0.9, yaws=np.array([0.4]), yaw_sigma=np.radians(10.0),
-              groups=np.array([0]))
-
-    def ground_floor(n, r):
-        xy = np.column_stack([r.uniform(-4.5, 4.5, n), r.uniform(-2.5, 2.5, n)])
-        return np.column_stack([xy, np.full(n, 0.7), quat_from_yaw(r.uniform(-np.pi, np.pi, n))])
-
     z = {}
     for focus in (0, 64):
         cfg = FilterConfig(num_particles=500, dbscan_min_samples=20, map_focus_beams=focus)
-        r = np.random.default_rng(7)
-        pf = ParticleFilter(cfg, Config().motion, ground_floor, r,
-                            map_model=BeamLikelihood(building, cfg, r),
-                            storey_hedge=storey_hedge(building, Config(), cfg))
-        for scan in scans:
-            est = pf.step(geometry.IDENTITY.copy(), 0.0, mog, scan)
+        truth, est = follow_a_model_one_storey_too_low(building, cfg)
         z[focus] = float(est.position[2])
         if focus:
             assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3

@@ -5,15 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 
-from meshes import PITCH, scan_at, two_storeys
+from meshes import follow_a_model_one_storey_too_low, PITCH, pose, two_storeys
 import numpy as np
 import pytest
 
-from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config, FilterConfig
 from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.filter import ParticleFilter
-from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.filter.storeys import storey_hedge, StoreyHedge
 from mesh_mcl_ros.geometry import quat_from_yaw
 from mesh_mcl_ros.mesh.floors import floors_on_lines
@@ -24,10 +22,6 @@ from mesh_mcl_ros.model.mog import MoG
 @pytest.fixture(scope='module')
 def building() -> MeshMap:
     return two_storeys()
-
-
-def pose(x, y, z, yaw=0.0) -> np.ndarray:
-    return np.concatenate([[x, y, z], quat_from_yaw(np.array([yaw]))[0]])
 
 
 def test_floors_on_lines_lists_the_standable_floors_of_each_line(building):
@@ -77,27 +71,11 @@ def test_a_model_sure_of_the_wrong_storey_is_overruled_only_with_the_widened_wei
     follows the model to the wrong storey, and so does the injection alone (the default:
     the MoG term outweighs the map for the other storey); with map_storey_weight the
     filter finds the right one."""
-    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
-    rng = np.random.default_rng(3)
-    scans = [scan_at(building, truth[:3], 0.4, rng) for _ in range(15)]
-    mog = MoG(np.array([truth[:3] - [0.0, 0.0, PITCH]]), np.array([[0.5, 0.5]]),
-              np.array([1.0]), 0.9, yaws=np.array([0.4]), yaw_sigma=np.radians(10.0),
-              groups=np.array([0]))
-
-    def ground_floor(n, r):  # the initial cloud, all on storey 0
-        xy = np.column_stack([r.uniform(-4.5, 4.5, n), r.uniform(-2.5, 2.5, n)])
-        return np.column_stack([xy, np.full(n, 0.7), quat_from_yaw(r.uniform(-np.pi, np.pi, n))])
-
     z = {}
     for inject, weight in ((0.0, 0.0), (0.5, 0.0), (0.5, 0.5)):
         cfg = FilterConfig(num_particles=500, dbscan_min_samples=20,
                            map_inject_storeys=inject, map_storey_weight=weight)
-        r = np.random.default_rng(7)
-        pf = ParticleFilter(cfg, Config().motion, ground_floor, r,
-                            map_model=BeamLikelihood(building, cfg, r),
-                            storey_hedge=storey_hedge(building, Config(), cfg))
-        for scan in scans:
-            est = pf.step(geometry.IDENTITY.copy(), 0.0, mog, scan)
+        truth, est = follow_a_model_one_storey_too_low(building, cfg)
         z[inject, weight] = float(est.position[2])
         if weight:
             assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3

@@ -37,6 +37,7 @@ from scipy.spatial.transform import Rotation
 
 from mesh_mcl_ros.config import FilterConfig
 from mesh_mcl_ros.errors import ConfigError, InputError
+from mesh_mcl_ros.filter.beam_focus import distinct_modes, separating_beams
 
 
 class BeamLikelihood:
@@ -124,8 +125,6 @@ class BeamLikelihood:
         """Indices of the scan's points read as focus beams (``filter.beam_focus``): among
         ``filter.map_focus_candidates`` of ``rest``, those that separate the modes of
         ``log_w``; empty when the cloud has a single mode."""
-        from mesh_mcl_ros.filter.beam_focus import distinct_modes, separating_beams
-
         c = self.cfg
         modes = distinct_modes(particles[:, :3], log_w, c.map_focus_modes, c.map_focus_sep_m)
         if len(modes) < 2 or len(rest) == 0:

@@ -2,36 +2,23 @@
 usage: filter_study.py WORLD MODEL QSEED "k=v,k=v;default" FSEEDS [LEVEL]"""
 import sys, time
 import numpy as np
-from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.mesh import Building
-from mesh_mcl_ros.worlds import as_built, build_world
-from mesh_mcl_ros.evaluation import make_query_sequences
 from mesh_mcl_ros.evaluation.methods import make_methods, predict_all
 from mesh_mcl_ros.evaluation.mcl_runs import run_mode
 from mesh_mcl_ros.baselines import make_source
-from mesh_mcl_ros.commands.evaluate import SEQUENCE_STREAM
+from _setup import queries, variant
 
 world, model, qseed = sys.argv[1], sys.argv[2], int(sys.argv[3])
 variants = [v.strip() for v in sys.argv[4].split(';')]
 fseeds = [int(s) for s in sys.argv[5].split(',')]
 level = sys.argv[6] if len(sys.argv) > 6 else 'light'
-cfg = Config()
-cfg.set('eval.seed', qseed)
-mesh = build_world(world)
-mb = Building.from_mesh(mesh, cfg)
-qb = Building.from_mesh(as_built(mesh, level, qseed), cfg)
-seqs = make_query_sequences(qb, cfg, np.random.default_rng([qseed, SEQUENCE_STREAM]),
-                            progress=False)
+cfg, mb, seqs = queries(world, qseed, level)
 src = make_source('decoder_conf', cfg, mb, model_path=model)
 method = make_methods({'decoder_conf': src})[0]
 preds = predict_all(method, seqs, False)
 def r1(run):
     return float(np.mean(run.all_errors() < 1.0))
 for v in variants:
-    c = Config()
-    c.set('eval.seed', qseed)
-    if v != 'default':
-        c = c.override(v.split(','))
+    c = variant(v, qseed)
     out = []
     for fs in fseeds:
         t0 = time.time()

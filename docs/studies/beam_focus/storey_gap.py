@@ -5,23 +5,15 @@ usage: storey_gap.py WORLD QSEED [NOISE]"""
 import sys
 import numpy as np
 from scipy.special import logsumexp
-from mesh_mcl_ros.config import Config, FilterConfig
-from mesh_mcl_ros.mesh import Building
-from mesh_mcl_ros.worlds import as_built, build_world
-from mesh_mcl_ros.evaluation import make_query_sequences
 from mesh_mcl_ros.evaluation.sequences import storeys, storey_of
-from mesh_mcl_ros.commands.evaluate import SEQUENCE_STREAM
+from _setup import queries
 from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.geometry import quat_from_yaw, yaw_of
 import dataclasses
 
 world, qseed = sys.argv[1], int(sys.argv[2])
 noise = float(sys.argv[3]) if len(sys.argv) > 3 else 0.3
-cfg = Config(); cfg.set('eval.seed', qseed)
-mesh = build_world(world)
-mb = Building.from_mesh(mesh, cfg)
-qb = Building.from_mesh(as_built(mesh, 'light', qseed), cfg)
-seqs = make_query_sequences(qb, cfg, np.random.default_rng([qseed, SEQUENCE_STREAM]), progress=False)
+cfg, mb, seqs = queries(world, qseed)
 floors = storeys(mb); h = cfg.poses.height_mean_m
 rng = np.random.default_rng(0)
 N = 100

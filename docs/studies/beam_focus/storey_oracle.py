@@ -3,14 +3,10 @@ x, y (truth + N(0, XY_SIGMA)) and the heading but puts equal weight on every sto
 usage: storey_oracle.py WORLD QSEED "variant;variant" FSEEDS [LEVEL]"""
 import sys, time
 import numpy as np
-from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.mesh import Building
-from mesh_mcl_ros.worlds import as_built, build_world
-from mesh_mcl_ros.evaluation import make_query_sequences
 from mesh_mcl_ros.evaluation.methods import Method, Predictions
 from mesh_mcl_ros.evaluation.mcl_runs import run_mode
 from mesh_mcl_ros.evaluation.sequences import storeys, storey_of
-from mesh_mcl_ros.commands.evaluate import SEQUENCE_STREAM
+from _setup import queries, variant
 from mesh_mcl_ros.model.mog import MoG
 from mesh_mcl_ros.geometry import yaw_of
 
@@ -19,13 +15,7 @@ variants = [v.strip() for v in sys.argv[3].split(';')]
 fseeds = [int(s) for s in sys.argv[4].split(',')]
 level = sys.argv[5] if len(sys.argv) > 5 else 'light'
 XY_SIGMA = 0.5
-cfg = Config()
-cfg.set('eval.seed', qseed)
-mesh = build_world(world)
-mb = Building.from_mesh(mesh, cfg)
-qb = Building.from_mesh(as_built(mesh, level, qseed), cfg)
-seqs = make_query_sequences(qb, cfg, np.random.default_rng([qseed, SEQUENCE_STREAM]),
-                            progress=False)
+cfg, mb, seqs = queries(world, qseed, level)
 floors = storeys(mb)
 h = cfg.poses.height_mean_m
 rng = np.random.default_rng(0)
@@ -46,10 +36,7 @@ preds = Predictions(mogs, [s.truth[:, :3] for s in seqs])
 method = Method('decoder_conf', None, True)
 print(f'{world}: {len(floors)} storeys, {len(seqs)} walks', flush=True)
 for v in variants:
-    c = Config()
-    c.set('eval.seed', qseed)
-    if v != 'default':
-        c = c.override(v.split(','))
+    c = variant(v, qseed)
     out = []
     for fs in fseeds:
         t0 = time.time()

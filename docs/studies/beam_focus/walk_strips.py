@@ -2,27 +2,19 @@
 storey but more than 1 m off.
 usage: walk_strips.py WORLD MODEL QSEED FSEED "variant;variant"   (light as-built)"""
 import sys, numpy as np
-from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.mesh import Building
-from mesh_mcl_ros.worlds import as_built, build_world
-from mesh_mcl_ros.evaluation import make_query_sequences
 from mesh_mcl_ros.evaluation.methods import make_methods, predict_all
 from mesh_mcl_ros.evaluation.mcl_runs import run_mode
 from mesh_mcl_ros.evaluation.sequences import storeys, storey_of
 from mesh_mcl_ros.baselines import make_source
-from mesh_mcl_ros.commands.evaluate import SEQUENCE_STREAM
+from _setup import queries, variant
 world, model, qseed, fs = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 variants = sys.argv[5].split(';')
-cfg = Config(); cfg.set('eval.seed', qseed)
-mesh = build_world(world); mb = Building.from_mesh(mesh, cfg)
-qb = Building.from_mesh(as_built(mesh, 'light', qseed), cfg)
-seqs = make_query_sequences(qb, cfg, np.random.default_rng([qseed, SEQUENCE_STREAM]), progress=False)
+cfg, mb, seqs = queries(world, qseed)
 method = make_methods({'decoder_conf': make_source('decoder_conf', cfg, mb, model_path=model)})[0]
 preds = predict_all(method, seqs, False)
 floors = storeys(mb); h = cfg.poses.height_mean_m
 for v in variants:
-    c = Config(); c.set('eval.seed', qseed)
-    if v != 'default': c = c.override(v.split(','))
+    c = variant(v, qseed)
     run = run_mode(method, preds, seqs, c, mb.sampler.sample, fs, None, progress=False, mesh_map=mb.mesh_map)
     est, tru = run.all_positions()
     wrong = storey_of(est, floors, h) != storey_of(tru, floors, h)
