@@ -477,6 +477,26 @@ class FilterConfig:
     map_focus_modes: int = 8
     map_focus_sep_m: float = 2.5
     map_focus_min_sigmas: float = 2.0
+    #: Map mode: a sequential test of the tracked storey (``filter.storey_test``; beyond the
+    #: paper). While the estimate has converged, ``map_storey_test_poses`` particles within
+    #: ``map_storey_test_radius_m`` of it are copied onto every other storey of its vertical
+    #: line and ``map_storey_test_beams`` beams of the scan scored at all of them; each other
+    #: storey's log-likelihood ratio against the tracked one (the filter's tempered beam
+    #: model, nat) feeds a CUSUM, and when one passes ``map_storey_test_threshold`` the
+    #: tracked storey's particles move there. 0 beams switches it off. Chosen on evaluation
+    #: seed 2 (docs/studies/storey_test, map-mode Continuous Recall@1 m, filter seeds 3-5):
+    #: stairwell storey oracle 0.77 -> 0.96 (threshold 3 / 6 / 12: 0.96 / 0.96 / 0.94);
+    #: apartment, shipped model, light as-built 0.90 -> 0.90 (threshold 3: 0.88, its walks
+    #: hop to the wrong storey for a few steps); site storey oracle 0.97 -> 0.93, where the
+    #: light as-built's removed partitions make the open ground floor fit (as-built none:
+    #: 0.92 -> 0.97). Heavy as-built (2 seeds): stairwell oracle 0.52 -> 0.77, site oracle
+    #: 0.77 -> 0.87, apartment model 0.80 -> 0.76 (a model that knows its storey, overruled
+    #: by a map whose edits are what sets the storeys apart: switch the test off there).
+    #: Cost: ``storey_test_ms_p50`` in ``mesh-mcl bench --only filter`` (~16 ms).
+    map_storey_test_beams: int = 512
+    map_storey_test_poses: int = 32
+    map_storey_test_radius_m: float = 1.0
+    map_storey_test_threshold: float = 6.0
 
 
 @dataclass

@@ -102,3 +102,16 @@ def follow_a_model_one_storey_too_low(mesh_map: MeshMap, cfg: FilterConfig
     for scan in scans:
         est = pf.step(geometry.IDENTITY.copy(), 0.0, mog, scan)
     return truth, est
+
+
+def storey_without_and_with(mesh_map: MeshMap, key: str, on, **fixed
+                            ) -> tuple[np.ndarray, float, object]:
+    """:func:`follow_a_model_one_storey_too_low` with the filter setting ``key`` 0 and then
+    ``on`` (500 particles, DBSCAN min 20, ``fixed`` settings): (truth pose, the last
+    estimate's z without it, the last estimate with it)."""
+    out = []
+    for value in (0, on):
+        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20, **{key: value}, **fixed)
+        truth, est = follow_a_model_one_storey_too_low(mesh_map, cfg)
+        out.append(est)
+    return truth, float(out[0].position[2]), out[1]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from meshes import follow_a_model_one_storey_too_low, PITCH, pose, scan_at, two_storeys
+from meshes import PITCH, pose, scan_at, storey_without_and_with, two_storeys
 import numpy as np
 import pytest
 import trimesh
@@ -106,15 +106,11 @@ def test_focus_overrules_a_model_sure_of_the_wrong_storey(building):
     """The test_filter_storeys scenario: the MoG puts the robot one storey too low at every
     scan. With the storey hedge's injection alone the filter follows the model; with the
     focus beams as well it finds the right storey."""
-    z = {}
-    for focus in (0, 64):
-        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20, map_focus_beams=focus)
-        truth, est = follow_a_model_one_storey_too_low(building, cfg)
-        z[focus] = float(est.position[2])
-        if focus:
-            assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3
-    assert abs(z[0] - 0.7) < 0.3            # the model's storey
-    assert abs(z[64] - truth[2]) < 0.3      # the right one
+    truth, z_off, est = storey_without_and_with(building, 'map_focus_beams', 64,
+                                                map_storey_test_beams=0)
+    assert abs(z_off - 0.7) < 0.3                          # the model's storey
+    assert abs(est.position[2] - truth[2]) < 0.3           # the right one
+    assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3
 
 
 def test_config_rejects_bad_focus_settings(building, rng):

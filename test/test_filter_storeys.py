@@ -70,10 +70,11 @@ def test_a_model_sure_of_the_wrong_storey_is_overruled_only_with_the_widened_wei
     scan; the map tells the storeys apart by their pillars. Map mode without the hedge
     follows the model to the wrong storey, and so does the injection alone (the default:
     the MoG term outweighs the map for the other storey); with map_storey_weight the
-    filter finds the right one."""
+    filter finds the right one. (The storey test, off here, overrules it too:
+    test_filter_storey_test.)"""
     z = {}
     for inject, weight in ((0.0, 0.0), (0.5, 0.0), (0.5, 0.5)):
-        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20,
+        cfg = FilterConfig(num_particles=500, dbscan_min_samples=20, map_storey_test_beams=0,
                            map_inject_storeys=inject, map_storey_weight=weight)
         truth, est = follow_a_model_one_storey_too_low(building, cfg)
         z[inject, weight] = float(est.position[2])

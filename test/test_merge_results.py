@@ -95,9 +95,11 @@ def test_results_page_add_shows_the_joined_rows_and_both_commands(halves, tmp_pa
                               '--add', f'apartment={tmp_path / "extra"}',
                               '--out', str(out)]) == 0
     text = out.read_text()
-    # (the committed apartment run predates the storey hedge: its commands switch it off)
-    assert ('evaluate decoder_conf --set filter.map_inject_storeys=0\n'
-            'evaluate decoder diffusion --set filter.map_inject_storeys=0') in text
+    # (the committed apartment run predates the storey hedge and the storey test: its
+    # commands switch them off)
+    off = 'filter.map_inject_storeys=0 filter.map_storey_test_beams=0'
+    assert (f'evaluate decoder_conf --set {off}\n'
+            f'evaluate decoder diffusion --set {off}') in text
     assert 'in 2 calls on the same queries' in text
     # the diffusion row of Table I comes from the second call: Recall@1 m 0.07
     assert '| **ours (apartment)** | Diffusion | ' in text

@@ -94,10 +94,15 @@ def test_curves_without_training_logs_is_an_error(tmp_path):
 
 def test_runs_older_than_the_storey_hedge_regenerate_with_it_off():
     from mesh_mcl_ros.evaluation.results_page import regenerate_commands
+    off = 'filter.map_inject_storeys=0 filter.map_storey_test_beams=0'
     old = {'command': 'mesh-mcl evaluate --world site --model m.pt --json'}
-    assert regenerate_commands(old) == [old['command'] + ' --set filter.map_inject_storeys=0']
+    assert regenerate_commands(old) == [old['command'] + f' --set {off}']
     joined = {'commands': ['mesh-mcl evaluate --world x --set eval.seed=2 --json']}
     assert regenerate_commands(joined) == [
-        'mesh-mcl evaluate --world x --set filter.map_inject_storeys=0 eval.seed=2 --json']
-    new = {'command': 'mesh-mcl evaluate --world site', 'map_inject_storeys': 0.5}
+        f'mesh-mcl evaluate --world x --set {off} eval.seed=2 --json']
+    hedged = {'command': 'mesh-mcl evaluate --world site', 'map_inject_storeys': 0.5}
+    assert regenerate_commands(hedged) == [
+        'mesh-mcl evaluate --world site --set filter.map_storey_test_beams=0']
+    new = {'command': 'mesh-mcl evaluate --world site', 'map_inject_storeys': 0.5,
+           'map_storey_test_beams': 512}
     assert regenerate_commands(new) == ['mesh-mcl evaluate --world site']

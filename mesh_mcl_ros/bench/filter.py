@@ -215,7 +215,32 @@ def _map_mode(cfg: Config, building, pf, mog, repeats: int) -> dict[str, float]:
                lambda: focus.log_likelihood(state, scan, log_prior=prior), repeats)}
     for key, mapped in filters.items():
         out[key] = median_ms(lambda: step(mapped), repeats)
+    if hedge is not None:
+        out.update(_storey_test(cfg, building, hedge, sim, repeats))
     return out
+
+
+def _storey_test(cfg: Config, building, hedge, sim, repeats: int) -> dict[str, float]:
+    """Median ms of one step of the storey test (``filter.storey_test``, on with the
+    configured beams or 512) on a cloud of ``map_storey_test_poses`` particles around a
+    pose that has another storey on its line; absent where no sampled pose has one."""
+    from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
+    from mesh_mcl_ros.filter.storey_test import StoreyTest
+
+    rng = np.random.default_rng(6)
+    poses = building.sampler.sample(200, rng)
+    has = [len(dz) > 0 for dz in hedge.shifts(poses[:, :3])]
+    if not any(has):
+        return {}
+    pose = poses[int(np.argmax(has))]
+    scan = sim.scan_batch(pose[None], rng, cfg.preprocess)[0]
+    fc = dataclasses.replace(cfg.filter, map_storey_test_beams=cfg.filter.map_storey_test_beams
+                             or 512, map_storey_test_threshold=1e9)
+    test = StoreyTest(hedge, BeamLikelihood(building.mesh_map, fc, rng), fc, rng)
+    cloud = np.repeat(pose[None], fc.map_storey_test_poses, axis=0)
+    cloud[:, :2] += rng.normal(0.0, 0.2, (len(cloud), 2))
+    return {'storey_test_ms_p50': median_ms(lambda: test.observe(cloud, pose[:3], scan),
+                                            repeats)}
 
 
 def _refine(cfg: Config, repeats: int) -> dict[str, float]:

@@ -26,10 +26,10 @@ SAME_QUERIES_KEYS = ('dataset', 'world', 'mesh', 'mesh_fingerprint', 'as_built',
                      'num_trajectories', 'steps_per_trajectory', 'num_queries', 'rate_hz',
                      'reinit_every', 'reinit_scored_steps', 'recovery', 'query_sensor',
                      'map_likelihood', 'map_inject_storeys', 'map_storey_weight',
-                     'map_focus_beams')
+                     'map_focus_beams', 'map_storey_test_beams')
 #: The value a run recorded before its field existed (what the code then did): such a run
 #: merges with a later one that records the same value.
-ABSENT_MEANS = {'map_storey_weight': 0.0, 'map_focus_beams': 0}
+ABSENT_MEANS = {'map_storey_weight': 0.0, 'map_focus_beams': 0, 'map_storey_test_beams': 0}
 
 
 class MergeError(ValueError):

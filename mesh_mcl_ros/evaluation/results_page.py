@@ -210,7 +210,9 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
            'Tables I and II for the matching real dataset; ours are simulated (see '
            '"What these numbers do and do not show" at the end). C / R: Continuous / Reinit. '
            'Runs evaluated before map mode hedged the storey (`filter.map_inject_storeys`) '
-           f'are regenerated with the hedge off: their commands end in `--set {NO_HEDGE}`.',
+           'or tested it (`filter.map_storey_test_beams`, since 2026-12-21) are regenerated '
+           'with those off: their commands set `filter.map_inject_storeys=0` or '
+           '`filter.map_storey_test_beams=0`.',
            '',
            REPRODUCIBILITY,
            '']
@@ -266,18 +268,22 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
     return '\n'.join(out) + '\n'
 
 
-#: Added to the commands of evaluations older than the storey hedge (their meta has no
-#: ``map_inject_storeys``): the code now hedges by default, so this is what reproduces them.
+#: Added to the commands of evaluations older than a map-mode default (their meta lacks the
+#: key): the code now does it by default, so this is what reproduces them -- the storey
+#: hedge (``filter.storeys``) and the storey test (``filter.storey_test``).
 NO_HEDGE = 'filter.map_inject_storeys=0'
+NO_STOREY_TEST = 'filter.map_storey_test_beams=0'
+OLDER_DEFAULTS = (('map_inject_storeys', NO_HEDGE), ('map_storey_test_beams', NO_STOREY_TEST))
 
 
 def regenerate_commands(meta: dict) -> list[str]:
     """The commands that reproduce a run's rows with today's code."""
     commands = list(meta['commands'] if 'commands' in meta else [meta['command']])
-    if 'map_inject_storeys' in meta:
+    off = ' '.join(o for key, o in OLDER_DEFAULTS if key not in meta)
+    if not off:
         return commands
-    return [c.replace(' --set ', f' --set {NO_HEDGE} ', 1) if ' --set ' in c
-            else f'{c} --set {NO_HEDGE}' for c in commands]
+    return [c.replace(' --set ', f' --set {off} ', 1) if ' --set ' in c
+            else f'{c} --set {off}' for c in commands]
 
 
 def _ordered(rows: dict) -> list[str]:

@@ -68,7 +68,7 @@ class BeamLikelihood:
         self.cfg = cfg
         self.rng = rng
 
-    def _usable(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def usable(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The scan's points ``(P, 3)``, their ranges ``(P,)`` and the indices of those within
         ``filter.map_max_range_m``."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -88,7 +88,7 @@ class BeamLikelihood:
     def beams(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unit directions ``(M, 3)`` (sensor frame) and ranges ``(M,)`` of a random subset of
         the scan's points within ``filter.map_max_range_m``."""
-        pts, r, keep = self._usable(points)
+        pts, r, keep = self.usable(points)
         keep = self._draw(keep)
         return pts[keep] / r[keep, None], r[keep]
 
@@ -104,9 +104,9 @@ class BeamLikelihood:
         separate the cloud's modes are read too (``filter.beam_focus``)."""
         c = self.cfg
         particles = np.asarray(particles, dtype=np.float64)
-        pts, r, usable = self._usable(points)
-        main = self._draw(usable)
-        log_l, inliers = self._score(particles, pts[main] / r[main, None], r[main])
+        pts, r, in_range = self.usable(points)
+        main = self._draw(in_range)
+        log_l, inliers = self.score(particles, pts[main] / r[main, None], r[main])
         #: per particle, the share of the random beams the hit term explains better than
         #: the uniform term
         self.last_inliers = inliers
@@ -114,10 +114,10 @@ class BeamLikelihood:
         self.last_focus = 0
         if c.map_focus_beams > 0 and log_prior is not None:
             pick = self._focus(particles, np.asarray(log_prior) + log_l, pts, r,
-                               np.setdiff1d(usable, main))
+                               np.setdiff1d(in_range, main))
             if len(pick):
                 self.last_focus = len(pick)
-                log_l = log_l + self._score(particles, pts[pick] / r[pick, None], r[pick])[0]
+                log_l = log_l + self.score(particles, pts[pick] / r[pick, None], r[pick])[0]
         return log_l
 
     def _focus(self, particles: np.ndarray, log_w: np.ndarray, pts: np.ndarray,
@@ -137,8 +137,8 @@ class BeamLikelihood:
                                 log_w[modes])
         return cand[best]
 
-    def _score(self, particles: np.ndarray, dirs: np.ndarray, ranges: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def score(self, particles: np.ndarray, dirs: np.ndarray, ranges: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
         """``((N,) map_weight * sum of log p over the beams, (N,) inlier share)`` of the beams
         (unit ``dirs`` ``(M, 3)`` sensor frame, measured ``ranges`` ``(M,)``) at every
         particle."""

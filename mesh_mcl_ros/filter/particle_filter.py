@@ -13,7 +13,10 @@ With no observation (``mog=None``) only the motion model runs. With a ``map_mode
 (:class:`~mesh_mcl_ros.filter.map_likelihood.BeamLikelihood`) and the scan's points, the
 weights are also multiplied by the scan's likelihood in the mesh at every particle, and
 with a ``storey_hedge`` (:mod:`~mesh_mcl_ros.filter.storeys`) injection (and, with
-``filter.map_storey_weight``, the weighting) hedges the model's storey.
+``filter.map_storey_weight``, the weighting) hedges the model's storey; with
+``filter.map_storey_test_beams`` too, a sequential test (:mod:`~mesh_mcl_ros.filter
+.storey_test`) moves a converged cloud to another storey when the scans have added up enough
+evidence for it.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from mesh_mcl_ros.filter.estimate import Estimate, estimate_pose
 from mesh_mcl_ros.filter.injection import inject_means
 from mesh_mcl_ros.filter.motion import apply_motion
 from mesh_mcl_ros.filter.resampling import systematic_resample
+from mesh_mcl_ros.filter.storey_test import StoreyTest, storey_band
 from mesh_mcl_ros.filter.weighting import (effective_sample_size, kappa_for,
                                            log_observation_weights, normalize_log_weights)
 
@@ -70,6 +74,10 @@ class ParticleFilter:
         self.map_used = False
         #: whether the last estimate had converged (``Estimate.converged``)
         self.tracking = False
+        #: map mode with a hedge and ``filter.map_storey_test_beams``: the storey test
+        self.storey_test = StoreyTest(storey_hedge, map_model, cfg, rng) \
+            if map_model is not None and storey_hedge is not None \
+            and cfg.map_storey_test_beams > 0 else None
         self.initialize()
 
     @property
@@ -117,6 +125,8 @@ class ParticleFilter:
 
     def _reset(self, poses: np.ndarray) -> None:
         self.tracking = False
+        if getattr(self, 'storey_test', None) is not None:
+            self.storey_test.reset()
         self.particles = poses
         self.weights = np.full(len(poses), 1.0 / len(poses))
         self.n_eff = float(len(poses))
@@ -132,6 +142,28 @@ class ParticleFilter:
             self.update(self.hedged(mog), points)
             self.resample()
             self.inject(mog)
+        est = self.estimate()
+        if mog is not None and points is not None and self.storey_test is not None:
+            est = self.test_storey(est, points)
+        return est
+
+    def test_storey(self, est: Estimate, points: np.ndarray) -> Estimate:
+        """The storey test's step (``filter.storey_test``) for the estimate ``est`` and
+        the scan ``points``: while ``est`` has converged and the map term was used, add the
+        scan to the test; when it calls for another storey, move the particles of the tracked
+        storey's height band (half ``floors.min_clearance_m`` either side of ``est``) by its
+        shift and return the new estimate. Not converged: the test forgets."""
+        if not est.converged:
+            self.storey_test.reset()
+            return est
+        if not self.map_used:
+            return est
+        dz = self.storey_test.observe(self.particles, est.position, points)
+        if dz is None:
+            return est
+        band = storey_band(self.particles, float(est.position[2]),
+                           0.5 * self.storey_hedge.floors.min_clearance_m)
+        self.particles[band, 2] += dz
         return self.estimate()
 
     def hedged(self, mog: MoG) -> MoG:

@@ -1,7 +1,9 @@
 """Map mode's storey choice in a world, without a trained model: every scan's MoG knows
 x, y (truth + N(0, XY_SIGMA)) and the heading but puts equal weight on every storey.
-usage: storey_oracle.py WORLD QSEED "variant;variant" FSEEDS [LEVEL]"""
-import sys, time
+usage: storey_oracle.py WORLD QSEED "variant;variant" FSEEDS [LEVEL]
+With STRIPS=1 in the environment, every run also prints its walks step by step ('.' right
+storey and within 1 m, 'S' wrong storey, 'X' right storey but more than 1 m off)."""
+import os, sys, time
 import numpy as np
 from mesh_mcl_ros.evaluation.methods import Method, Predictions
 from mesh_mcl_ros.evaluation.mcl_runs import run_mode
@@ -46,6 +48,11 @@ for v in variants:
         est, tru = cont.all_positions()
         right = float(np.mean(storey_of(est, floors, h) == storey_of(tru, floors, h)))
         out.append((float(np.mean(e < 1.0)), right))
+        if os.environ.get('STRIPS'):
+            for w, (ew, pw, tw) in enumerate(zip(cont.errors, cont.estimates, cont.truths)):
+                ok = storey_of(pw, floors, h) == storey_of(tw, floors, h)
+                print(f'    walk {w} ' + ''.join('S' if not o else ('.' if x < 1.0 else 'X')
+                                                 for o, x in zip(ok, ew)), flush=True)
         print(f'  {v} fseed {fs}: map C R@1 {out[-1][0]:.3f} right storey {right:.3f} '
               f'({time.time()-t0:.0f}s)', flush=True)
     a = np.array(out)
