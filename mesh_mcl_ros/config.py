@@ -442,7 +442,10 @@ class FilterConfig:
     #: model that is sure of the wrong storey (``test/test_filter_storeys.py``), but it also
     #: discounts a model that knows it. Measured on seed 2 with 0.5 (and half the injected
     #: poses moved), one run each: stairwell Continuous 0.60 -> 0.67, Reinit 0.42 -> 0.35;
-    #: apartment 0.94 -> 0.92, Reinit 0.83 -> 0.65. Off by default.
+    #: apartment 0.94 -> 0.92, Reinit 0.83 -> 0.65. Off by default. With the storey test,
+    #: against a stand-in MoG sure of a storey that is right half the time (stairwell,
+    #: docs/studies/storey_test section 6): 0.79 / 0.88 / 0.93 at 0 / 0.25 / 0.5, while the
+    #: apartment model's heavy as-built Reinit falls 0.70 -> 0.62 at 0.25 and 0.5.
     map_storey_weight: float = 0.0
     map_inject_sigma_xy_m: float = 2.5
     map_inject_sigma_yaw_deg: float = 3.0

@@ -2,7 +2,10 @@
 x, y (truth + N(0, XY_SIGMA)) and the heading but puts equal weight on every storey.
 usage: storey_oracle.py WORLD QSEED "variant;variant" FSEEDS [LEVEL]
 With STRIPS=1 in the environment, every run also prints its walks step by step ('.' right
-storey and within 1 m, 'S' wrong storey, 'X' right storey but more than 1 m off)."""
+storey and within 1 m, 'S' wrong storey, 'X' right storey but more than 1 m off).
+With SURE=W (0 < W < 1) the MoG is sure of one storey instead: every 10 steps it picks the
+right storey with probability 1/2, else a wrong one, and puts weight W on it (the rest spread
+evenly) -- a stand-in for a model that decides the storey, right about half the time."""
 import os, sys, time
 import numpy as np
 from mesh_mcl_ros.evaluation.methods import Method, Predictions
@@ -21,17 +24,26 @@ cfg, mb, seqs = queries(world, qseed, level)
 floors = storeys(mb)
 h = cfg.poses.height_mean_m
 rng = np.random.default_rng(0)
+SURE = float(os.environ.get('SURE', 0))
 mogs = []
 for seq in seqs:
     ms = []
     for t in range(len(seq)):
         p = seq.truth[t]
-        own = floors[storey_of(p[None, :3], floors, h)[0]]
+        k = storey_of(p[None, :3], floors, h)[0]
+        own = floors[k]
+        if SURE and t % 10 == 0:
+            pick = k if rng.random() < 0.5 else rng.choice(
+                [j for j in range(len(floors)) if j != k])
+        weights = np.full(len(floors), 1 / len(floors))
+        if SURE:
+            weights = np.full(len(floors), (1 - SURE) / (len(floors) - 1))
+            weights[pick] = SURE
         xy = p[:2] + rng.normal(0, XY_SIGMA, 2)
         means = np.array([[xy[0], xy[1], p[2] - own + f] for f in floors])
         yaw = float(yaw_of(p[None, 3:])[0]) + rng.normal(0, np.radians(5))
         ms.append(MoG(means, np.tile([XY_SIGMA, 0.2], (len(floors), 1)),
-                      np.full(len(floors), 1 / len(floors)), beta=0.8,
+                      weights, beta=0.8,
                       yaws=np.full(len(floors), yaw), yaw_sigma=0.2))
     mogs.append(ms)
 preds = Predictions(mogs, [s.truth[:, :3] for s in seqs])
