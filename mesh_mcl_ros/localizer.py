@@ -64,6 +64,7 @@ class Counters:
     deskewed: int = 0           #: clouds de-skewed with the odometry (node.deskew)
     deskew_skipped: int = 0     #: clouds with point times the odometry did not cover
     refine_rejected: int = 0    #: registrations rejected by the acceptance checks
+    storey_moves: int = 0       #: the storey test moved the cloud (filter.storey_test)
 
     @property
     def dropped(self) -> int:
@@ -336,7 +337,13 @@ class Localizer:
         t_model = time.perf_counter()
         mog = self.source.predict(points)
         model_ms = (time.perf_counter() - t_model) * 1e3
+        test = self.filter.storey_test
+        moves = test.moves if test is not None else 0
         estimate, n_eff = self._filter_step(stamp, odom, mog, points)
+        if test is not None and test.moves > moves:
+            self.counters.storey_moves += 1
+            self.log.info(f'storey test at {stamp:.3f} s: the cloud moved to the storey at '
+                          f'z {estimate.position[2]:.2f} m (filter.map_storey_test_*)')
         self._last_stamp, self._last_odom, self._force_update = stamp, odom, False
         self.counters.updates += 1
         sensor_pose = geometry.make_pose(estimate.position, estimate.quat)
@@ -491,7 +498,8 @@ class Localizer:
     def _filter_step(self, stamp: float, odom: np.ndarray, mog: MoG,
                      points: np.ndarray) -> tuple[Estimate, float]:
         """predict -> weigh (MoG, and the scan in the mesh in map mode) -> resample -> inject
-        -> estimate (paper Sec. III-E)."""
+        -> estimate (paper Sec. III-E) -> in map mode the storey test
+        (``ParticleFilter.observe``)."""
         f = self.filter
         if self._last_odom is not None:
             # LiDAR motion: T_ls^-1 * (T_ob0^-1 T_ob1) * T_ls with T_ls the extrinsic.
@@ -499,11 +507,8 @@ class Localizer:
             s1 = geometry.compose(odom, self.extrinsic)
             dt = min(stamp - self._last_stamp, self.config.node.max_predict_dt_s)
             f.predict(geometry.relative(s0, s1), dt)
-        f.update(mog, points)
-        n_eff = float(f.n_eff)
-        f.resample()
-        f.inject(mog)
-        return f.estimate(), n_eff
+        estimate = f.observe(mog, points)
+        return estimate, float(f.n_eff)
 
     def _reset(self, reason: str) -> None:
         self.log.warning(f'{reason}: resetting the localizer (global re-initialisation)')

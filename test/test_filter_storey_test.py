@@ -94,3 +94,43 @@ def test_band_and_config(building):
                 dict(map_storey_test_radius_m=0.0), dict(map_storey_test_threshold=0.0)):
         with pytest.raises(ConfigError, match='map_storey_test'):
             make_test(building, **bad)
+
+
+def test_the_localizer_counts_and_logs_a_storey_move(building, caplog):
+    """The same scenario through the online pipeline (mesh loaded, a source one storey too
+    low, the robot standing still): the cloud ends on the right storey, and the move is
+    counted and logged."""
+    from mesh_mcl_ros import geometry
+    from mesh_mcl_ros.localizer import Localizer
+    from mesh_mcl_ros.model.mog import MoG
+
+    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
+
+    class OneStoreyLow:
+        def predict(self, points):
+            return MoG(np.array([truth[:3] - [0.0, 0.0, PITCH]]), np.array([[0.5, 0.5]]),
+                       np.array([1.0]), 0.9, yaws=np.array([0.4]), yaw_sigma=np.radians(10.0),
+                       groups=np.array([0]))
+
+    def ground_floor(n, r):
+        xy = np.column_stack([r.uniform(-4.5, 4.5, n), r.uniform(-2.5, 2.5, n)])
+        return geometry.make_pose(np.column_stack([xy, np.full(n, 0.7)]),
+                                  geometry.quat_from_yaw(r.uniform(-np.pi, np.pi, n)))
+
+    cfg = Config()
+    for key, value in (('filter.num_particles', 500), ('filter.dbscan_min_samples', 20),
+                       ('node.update_min_d', 0.0), ('node.update_min_a', 0.0),
+                       ('node.max_update_rate_hz', 0.0)):
+        cfg.set(key, value)
+    rng = np.random.default_rng(3)
+    scans = [scan_at(building, truth[:3], 0.4, rng) for _ in range(15)]
+    loc = Localizer(cfg, OneStoreyLow(), ground_floor, np.random.default_rng(7),
+                    mesh_map=building)
+    caplog.set_level('INFO')
+    up = None
+    for i, scan in enumerate(scans):
+        loc.add_odometry(float(i), geometry.IDENTITY.copy())
+        up = loc.process(float(i), scan) or up
+    assert up is not None and abs(up.pose[2] - truth[2]) < 0.3
+    assert loc.counters.storey_moves >= 1
+    assert 'storey test at' in caplog.text

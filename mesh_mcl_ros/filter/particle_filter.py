@@ -138,12 +138,17 @@ class ParticleFilter:
         last step) over ``dt_s`` seconds and the observation ``mog`` (None: motion only);
         ``points`` ``(P, 3)`` the scan (sensor frame), used by the map likelihood."""
         self.predict(delta, dt_s)
-        if mog is not None:
-            self.update(self.hedged(mog), points)
-            self.resample()
-            self.inject(mog)
+        return self.estimate() if mog is None else self.observe(mog, points)
+
+    def observe(self, mog: MoG, points: np.ndarray | None = None) -> Estimate:
+        """The observation half of :meth:`step` (after :meth:`predict`): weigh by ``mog``
+        (hedged, :meth:`hedged`) and the scan ``points`` in the mesh, resample, inject,
+        estimate, and in map mode the storey test (:meth:`test_storey`)."""
+        self.update(self.hedged(mog), points)
+        self.resample()
+        self.inject(mog)
         est = self.estimate()
-        if mog is not None and points is not None and self.storey_test is not None:
+        if points is not None and self.storey_test is not None:
             est = self.test_storey(est, points)
         return est
 
