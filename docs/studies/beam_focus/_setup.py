@@ -25,3 +25,19 @@ def variant(v: str, qseed: int) -> Config:
     c = Config()
     c.set('eval.seed', qseed)
     return c if v == 'default' else c.override(v.split(','))
+
+
+def runs(method, preds, seqs, mb, variants, qseed: int, fseeds, reinit: bool = False):
+    """For every variant and filter seed: (variant, seed, config, map-mode Continuous run,
+    Reinit run or None, seconds), in order -- the loop every study script runs."""
+    import time
+    from mesh_mcl_ros.evaluation.mcl_runs import run_mode
+    for v in variants:
+        c = variant(v, qseed)
+        for fs in fseeds:
+            t0 = time.time()
+            cont = run_mode(method, preds, seqs, c, mb.sampler.sample, fs, None,
+                            progress=False, mesh_map=mb.mesh_map)
+            re = run_mode(method, preds, seqs, c, mb.sampler.sample, fs, c.eval.reinit_every,
+                          progress=False, mesh_map=mb.mesh_map) if reinit else None
+            yield v, fs, c, cont, re, time.time() - t0

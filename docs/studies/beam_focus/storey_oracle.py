@@ -6,12 +6,11 @@ storey and within 1 m, 'S' wrong storey, 'X' right storey but more than 1 m off)
 With SURE=W (0 < W < 1) the MoG is sure of one storey instead: every 10 steps it picks the
 right storey with probability 1/2, else a wrong one, and puts weight W on it (the rest spread
 evenly) -- a stand-in for a model that decides the storey, right about half the time."""
-import os, sys, time
+import os, sys
 import numpy as np
 from mesh_mcl_ros.evaluation.methods import Method, Predictions
-from mesh_mcl_ros.evaluation.mcl_runs import run_mode
 from mesh_mcl_ros.evaluation.sequences import storeys, storey_of
-from _setup import queries, variant
+from _setup import queries, runs
 from mesh_mcl_ros.model.mog import MoG
 from mesh_mcl_ros.geometry import yaw_of
 
@@ -49,23 +48,19 @@ for seq in seqs:
 preds = Predictions(mogs, [s.truth[:, :3] for s in seqs])
 method = Method('decoder_conf', None, True)
 print(f'{world}: {len(floors)} storeys, {len(seqs)} walks', flush=True)
-for v in variants:
-    c = variant(v, qseed)
-    out = []
-    for fs in fseeds:
-        t0 = time.time()
-        cont = run_mode(method, preds, seqs, c, mb.sampler.sample, fs, None, progress=False,
-                        mesh_map=mb.mesh_map)
-        e = cont.all_errors()
-        est, tru = cont.all_positions()
-        right = float(np.mean(storey_of(est, floors, h) == storey_of(tru, floors, h)))
-        out.append((float(np.mean(e < 1.0)), right))
-        if os.environ.get('STRIPS'):
-            for w, (ew, pw, tw) in enumerate(zip(cont.errors, cont.estimates, cont.truths)):
-                ok = storey_of(pw, floors, h) == storey_of(tw, floors, h)
-                print(f'    walk {w} ' + ''.join('S' if not o else ('.' if x < 1.0 else 'X')
-                                                 for o, x in zip(ok, ew)), flush=True)
-        print(f'  {v} fseed {fs}: map C R@1 {out[-1][0]:.3f} right storey {right:.3f} '
-              f'({time.time()-t0:.0f}s)', flush=True)
-    a = np.array(out)
-    print(f'{v}: map C {a[:,0].mean():.3f} storey {a[:,1].mean():.3f}', flush=True)
+out = {}
+for v, fs, c, cont, _, sec in runs(method, preds, seqs, mb, variants, qseed, fseeds):
+    e = cont.all_errors()
+    est, tru = cont.all_positions()
+    right = float(np.mean(storey_of(est, floors, h) == storey_of(tru, floors, h)))
+    out.setdefault(v, []).append((float(np.mean(e < 1.0)), right))
+    if os.environ.get('STRIPS'):
+        for w, (ew, pw, tw) in enumerate(zip(cont.errors, cont.estimates, cont.truths)):
+            ok = storey_of(pw, floors, h) == storey_of(tw, floors, h)
+            print(f'    walk {w} ' + ''.join('S' if not o else ('.' if x < 1.0 else 'X')
+                                             for o, x in zip(ok, ew)), flush=True)
+    print(f'  {v} fseed {fs}: map C R@1 {out[v][-1][0]:.3f} right storey {right:.3f} '
+          f'({sec:.0f}s)', flush=True)
+    if fs == fseeds[-1]:
+        a = np.array(out[v])
+        print(f'{v}: map C {a[:,0].mean():.3f} storey {a[:,1].mean():.3f}', flush=True)
