@@ -125,7 +125,7 @@ class ParticleFilter:
 
     def _reset(self, poses: np.ndarray) -> None:
         self.tracking = False
-        if getattr(self, 'storey_test', None) is not None:
+        if self.storey_test is not None:
             self.storey_test.reset()
         self.particles = poses
         self.weights = np.full(len(poses), 1.0 / len(poses))
