@@ -290,3 +290,29 @@ def test_sparse_clouds_still_give_every_centroid():
         d = np.linalg.norm(level[b] - cent[:, None, :], axis=2)
         assert d.max() <= r + 1e-6
         level = cent
+
+
+def _graph_names(fn) -> set[str]:
+    seen, names, stack = set(), set(), [fn]
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        names.add(type(node).__name__)
+        stack.extend(parent for parent, _ in node.next_functions)
+    return names
+
+
+def test_training_graph_has_no_in_place_op_on_a_view():
+    """An in-place ReLU on the reshaped BatchNorm output made autograd copy every gradient
+    into a zero-filled base (CopySlices, a quarter of a CPU training step)."""
+    cfg = tiny_model_config()
+    net = build_model(cfg).train()
+    torch.manual_seed(0)
+    pts = torch.randn(2, cfg.num_points, 3) * 3
+    fps, ball = net.encoder.group(pts)
+    loss = net.loss_grouped(pts, fps, ball, torch.zeros(2, 3), 100.0).mean()
+    names = _graph_names(loss.grad_fn)
+    assert 'ReluBackward0' in names and 'NativeBatchNormBackward0' in names
+    assert 'CopySlices' not in names, sorted(names)

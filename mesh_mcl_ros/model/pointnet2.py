@@ -46,6 +46,16 @@ def _max_pool(x: torch.Tensor, dim: int, training: bool) -> torch.Tensor:
     return torch.max(x, dim=dim)[0]
 
 
+def _relu(x: torch.Tensor, training: bool) -> torch.Tensor:
+    """ReLU after a (channel) BatchNorm: in place at inference (no allocation); out of place
+    in training, where the BatchNorm output is a reshaped view and an in-place op on a view
+    makes autograd copy every gradient into a zero-filled base (``CopySlices``): 25 % of a
+    training step on CPU (the same numbers, bit for bit; ``mesh-mcl bench --only train``)."""
+    if training:
+        return torch.relu(x)
+    return torch.relu_(x)
+
+
 class ChannelBatchNorm(nn.Module):
     """BatchNorm1d over the last axis of an ``(..., C)`` tensor."""
 
@@ -74,7 +84,7 @@ class SharedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for linear, norm in zip(self.linears, self.norms):
-            x = torch.relu_(norm(linear(x)))
+            x = _relu(norm(linear(x)), self.training)
         return x
 
 
@@ -103,7 +113,7 @@ class SetAbstraction(nn.Module):
         feat_proj = self.feat_proj
         if feat_proj is not None and features is not None:
             h = h + gather_points(feat_proj(features), ball_idx)
-        h = torch.relu_(self.norm0(h))
+        h = _relu(self.norm0(h), self.training)
         return centroids, _max_pool(self.mlp(h), 2, self.training)
 
 
