@@ -486,9 +486,13 @@ class FilterConfig:
     #: line and ``map_storey_test_beams`` beams of the scan scored at all of them; each other
     #: storey's log-likelihood ratio against the tracked one (the filter's tempered beam
     #: model, nat) feeds a CUSUM, and when one passes ``map_storey_test_threshold`` the
-    #: tracked storey's particles move there. 0 beams switches it off. Chosen on evaluation
+    #: tracked storey's particles move there. 0 beams switches it off (it needs the storey
+    #: hedge's floors, built whenever one of map_inject_storeys, map_storey_weight and this
+    #: is set). The threshold is in the tempered nat of ``map_weight``: a change of
+    #: ``map_weight`` or of the beam count changes what one scan adds. Chosen on evaluation
     #: seed 2 (docs/studies/storey_test, map-mode Continuous Recall@1 m, filter seeds 3-5):
-    #: stairwell storey oracle 0.77 -> 0.96 (threshold 3 / 6 / 12: 0.96 / 0.96 / 0.94);
+    #: stairwell storey oracle 0.77 -> 0.96 (seeds 3-7: 0.73 -> 0.96; threshold 3 / 6 / 12:
+    #: 0.96 / 0.96 / 0.94);
     #: apartment, shipped model, light as-built 0.90 -> 0.90 (threshold 3: 0.88, its walks
     #: hop to the wrong storey for a few steps); site storey oracle 0.97 -> 0.93, where the
     #: light as-built's removed partitions make the open ground floor fit (as-built none:

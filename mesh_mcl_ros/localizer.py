@@ -206,6 +206,13 @@ def validate_config(cfg: Config) -> None:
         ('node.global_frame_id', bool(node.global_frame_id.strip()), 'must not be empty'),
         ('filter.num_particles', cfg.filter.num_particles >= 1, 'must be >= 1'),
         ('filter.kappa_s2r', 0.0 <= cfg.filter.kappa_s2r <= 1.0, 'must lie in [0, 1]'),
+        ('filter.map_storey_test_beams', cfg.filter.map_storey_test_beams >= 0,
+         'must be >= 0 (0: no storey test)'),
+        ('filter.map_storey_test_poses', cfg.filter.map_storey_test_poses >= 1, 'must be >= 1'),
+        ('filter.map_storey_test_radius_m', cfg.filter.map_storey_test_radius_m > 0,
+         'must be > 0 metres'),
+        ('filter.map_storey_test_threshold', cfg.filter.map_storey_test_threshold > 0,
+         'must be > 0 nat'),
         ('preprocess.num_points', cfg.preprocess.num_points >= 1, 'must be >= 1'),
     ]
     for name, ok, what in checks:

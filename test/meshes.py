@@ -54,13 +54,14 @@ def solid(lo, hi) -> trimesh.Trimesh:
 
 
 def two_storeys(levels: int = 2) -> MeshMap:
-    """Two 10 x 6 m storeys of solid slabs and walls, alike but for one pillar each (storey
-    0 at (-2, -1), storey 1 at (2, 1)): the same x, y gives nearly the same scan on both."""
+    """Two (``levels`` up to 3) 10 x 6 m storeys of solid slabs and walls, alike but for one
+    pillar each (storey 0 at (-2, -1), storey 1 at (2, 1), storey 2 at (0, -2)): the same x,
+    y gives nearly the same scan on all."""
     parts = []
     for level in range(levels + 1):
         top = level * PITCH
         parts.append(solid([-5.2, -3.2, top - 0.25], [5.2, 3.2, top]))
-    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0)))[:levels]:
+    for level, pillar in ((0, (-2.0, -1.0)), (1, (2.0, 1.0)), (2, (0.0, -2.0)))[:levels]:
         z0, z1 = level * PITCH, level * PITCH + PITCH - 0.25
         parts += [solid([-5.2, -3.2, z0], [-5.0, 3.2, z1]), solid([5.0, -3.2, z0], [5.2, 3.2, z1]),
                   solid([-5.0, -3.2, z0], [5.0, -3.0, z1]), solid([-5.0, 3.0, z0], [5.0, 3.2, z1]),

@@ -1,5 +1,6 @@
 """The sequential storey test (filter.storey_test): evidence against the tracked storey adds
-up and moves the cloud; evidence for it does not; off, the filter is unchanged."""
+up and moves the cloud; evidence for it does not; the sums belong to storeys and restart when
+the tracked storey changes; a move shifts each particle by its own line's shift."""
 
 import dataclasses
 
@@ -26,6 +27,13 @@ def make_test(building, seed=0, **changes):
     return StoreyTest(hedge, BeamLikelihood(building, cfg, rng), cfg, rng)
 
 
+def at(sums, z, tol=0.05):
+    """The value of ``sums`` (keyed by floor height) at the storey whose floor is at ``z``."""
+    hits = [v for k, v in sums.items() if abs(k - z) < tol]
+    assert len(hits) == 1, (sums, z)
+    return hits[0]
+
+
 def cloud_at(p, n=60, seed=1):
     rng = np.random.default_rng(seed)
     out = np.repeat(p[None], n, axis=0)
@@ -48,7 +56,7 @@ def test_a_cloud_one_storey_too_low_is_sent_up_and_a_right_one_stays(building):
     calls = []
     for s in scans[:3]:
         calls.append(wrong.observe(cloud_at(low), low[:3], s))
-        assert 3.0 < wrong.last_llr[round(PITCH, 1)] < 12.0
+        assert 3.0 < at(wrong.last_llr, PITCH) < 12.0
     assert calls[:2] == [None, None]
     assert calls[2] == pytest.approx(PITCH, abs=0.05)
     assert wrong.sums == {} and wrong.moves == 1
@@ -57,9 +65,9 @@ def test_a_cloud_one_storey_too_low_is_sent_up_and_a_right_one_stays(building):
     llr = []
     for s in scans:
         assert right.observe(cloud_at(truth), truth[:3], s) is None
-        llr.append(right.last_llr[round(-PITCH, 1)])
+        llr.append(at(right.last_llr, 0.0))
     assert np.mean(llr) < -3.0                   # the scans speak for the tracked storey
-    assert right.sums[round(-PITCH, 1)] == 0.0 and right.moves == 0
+    assert at(right.sums, 0.0) == 0.0 and right.moves == 0
 
 
 def test_no_other_storey_or_no_cloud_near_the_estimate_means_no_test(building):
@@ -72,7 +80,7 @@ def test_no_other_storey_or_no_cloud_near_the_estimate_means_no_test(building):
     far[:, 0] += 3.0                         # the cloud is 3 m from the estimate
     assert t.observe(far, truth[:3], scan) is None and t.last_llr == {}
     assert t.observe(cloud_at(truth), truth[:3], scan) is None
-    assert set(t.last_llr) == {round(PITCH, 1)}
+    assert len(t.last_llr) == 1 and at(t.last_llr, PITCH) is not None
     t.reset()
     assert t.sums == {} and t.last_llr == {}
 
@@ -87,6 +95,83 @@ def test_the_filter_with_the_test_overrules_a_model_sure_of_the_wrong_storey(bui
     assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.3
 
 
+def test_the_sums_belong_to_storeys_and_restart_when_the_tracked_one_changes():
+    """Three storeys, scans from the middle one. Tracked on storey 0, the sums for storeys 1
+    and 2 are carried from scan to scan (S <- max(0, S + llr)); when the cloud reaches
+    storey 1 by itself (no move of the test), every sum restarts: the evidence gathered for
+    storey 1 against storey 0 says nothing about storey 2 against storey 1."""
+    three = two_storeys(levels=3)
+    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
+    low = truth.copy()
+    low[2] -= PITCH
+    rng = np.random.default_rng(5)
+    scans = [scan_at(three, truth[:3], 0.4, rng) for _ in range(3)]
+    t = make_test(three, map_storey_test_threshold=1e9)
+    t.observe(cloud_at(low), low[:3], scans[0])
+    first = dict(t.last_llr)
+    t.observe(cloud_at(low), low[:3], scans[1])
+    assert len(t.sums) == 2
+    for z in (PITCH, 2 * PITCH):
+        assert at(t.sums, z) == pytest.approx(max(0.0, max(0.0, at(first, z))
+                                                  + at(t.last_llr, z)))
+    assert at(t.sums, PITCH) > 6.0                 # two scans for storey 1
+    t.observe(cloud_at(truth), truth[:3], scans[2])
+    assert len(t.sums) == 2 and t.moves == 0
+    for z in (0.0, 2 * PITCH):                     # restarted: this scan's ratio alone
+        assert at(t.sums, z) == pytest.approx(max(0.0, at(t.last_llr, z)))
+    assert at(t.sums, 2 * PITCH) < 1.0 and at(t.sums, 0.0) < 1.0
+
+
+def map_filter(building, seed=7, **changes):
+    from mesh_mcl_ros.filter import ParticleFilter
+    from mesh_mcl_ros.filter.storeys import storey_hedge
+
+    cfg = dataclasses.replace(FilterConfig(num_particles=200), **changes)
+    r = np.random.default_rng(seed)
+    return ParticleFilter(cfg, Config().motion, lambda n, g: np.repeat(pose(0, 0, 0.7)[None], n,
+                                                                       axis=0), r,
+                          map_model=BeamLikelihood(building, cfg, r),
+                          storey_hedge=storey_hedge(building, Config(), cfg))
+
+
+def test_a_move_shifts_each_particle_of_the_storey_by_its_own_lines_shift(building):
+    """The tracked storey's particles go to the same height above the other storey's floor
+    on their own line, keeping x, y, heading and weight; particles on the other storey and
+    particles whose line has no such floor (outside the building) stay."""
+    pf = map_filter(building)
+    parts = np.array([pose(-3.0, 1.0, 0.7, 0.4), pose(-2.9, 1.1, 1.2, -0.3),
+                      pose(1.0, -1.0, PITCH + 0.7, 2.0), pose(20.0, 20.0, 0.7, 1.0)])
+    pf.particles = parts.copy()
+    pf.weights = np.array([0.1, 0.2, 0.3, 0.4])
+    assert pf.move_storey(0.7, PITCH) == 2
+    expect = parts.copy()
+    expect[:2, 2] += PITCH
+    np.testing.assert_allclose(pf.particles, expect, atol=1e-5)
+    np.testing.assert_array_equal(pf.weights, [0.1, 0.2, 0.3, 0.4])
+    assert pf.move_storey(PITCH + 0.7, 2 * PITCH) == 0      # no storey 2 m above storey 1
+
+
+def test_the_filter_runs_the_test_only_while_converged_and_on_a_mapped_step(building):
+    from mesh_mcl_ros.filter.estimate import estimate_pose
+
+    pf = map_filter(building)
+    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
+    scan = scan_at(building, truth[:3], 0.4, np.random.default_rng(2))
+    low = truth.copy()
+    low[2] -= PITCH
+    pf.particles = cloud_at(low, n=200)
+    pf.weights = np.full(200, 1 / 200)
+    est = estimate_pose(pf.particles, pf.cfg, 200.0)
+    assert est.converged
+    pf.map_used = False                       # the map term was left out: no test step
+    assert pf.test_storey(est, scan) is est and pf.storey_test.last_llr == {}
+    pf.map_used = True
+    pf.test_storey(est, scan)
+    assert at(pf.storey_test.sums, PITCH) > 3.0
+    lost = dataclasses.replace(est, converged=False)
+    assert pf.test_storey(lost, scan) is lost and pf.storey_test.sums == {}
+
+
 def test_band_and_config(building):
     parts = np.array([pose(0, 0, 0.7), pose(0, 0, 1.6), pose(0, 0, 3.7)])
     np.testing.assert_array_equal(storey_band(parts, 0.7, 1.0), [True, True, False])
@@ -94,6 +179,18 @@ def test_band_and_config(building):
                 dict(map_storey_test_radius_m=0.0), dict(map_storey_test_threshold=0.0)):
         with pytest.raises(ConfigError, match='map_storey_test'):
             make_test(building, **bad)
+    with pytest.raises(ConfigError, match='map_storey_test'):
+        map_filter(building, map_storey_test_beams=-1)      # not silently off
+    from mesh_mcl_ros.localizer import validate_config
+    for key, value in (('filter.map_storey_test_beams', -1), ('filter.map_storey_test_poses', 0),
+                       ('filter.map_storey_test_radius_m', 0.0),
+                       ('filter.map_storey_test_threshold', -1.0)):
+        cfg = Config()
+        cfg.set(key, value)
+        with pytest.raises(ConfigError, match=key):
+            validate_config(cfg)
+    hedge_only_for_the_test = map_filter(building, map_inject_storeys=0.0)
+    assert hedge_only_for_the_test.storey_test is not None
 
 
 def test_the_localizer_counts_and_logs_a_storey_move(building, caplog):

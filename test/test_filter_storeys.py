@@ -57,9 +57,10 @@ def test_injection_adds_the_configured_share_on_other_storeys(building, rng):
     # the model's 200 poses as without the hedge, and a quarter as many more upstairs
     assert len(idx) == 250 and int(np.sum(np.isclose(z, PITCH + 0.7))) == 50
     assert int(np.sum(np.isclose(z, 0.7))) == 200
-    off = dataclasses.replace(cfg, map_inject_storeys=0.0)
+    off = dataclasses.replace(cfg, map_inject_storeys=0.0, map_storey_test_beams=0)
     assert storey_hedge(building, Config(), off) is None
     assert storey_hedge(building, Config(), dataclasses.replace(off, map_storey_weight=0.3))
+    assert storey_hedge(building, Config(), dataclasses.replace(off, map_storey_test_beams=8))
     with pytest.raises(ConfigError, match='map_inject_storeys'):
         ParticleFilter(dataclasses.replace(cfg, map_inject_storeys=1.5), Config().motion,
                        sampler, rng)

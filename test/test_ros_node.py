@@ -204,6 +204,7 @@ def test_walk_pose_converges_and_topics_are_complete(walked):
     assert float(values['beta']) == pytest.approx(0.9) and float(values['n_eff']) > 0
     assert values['dropped_scans'] == '0' and int(values['rate_limited']) > 0
     assert values['odom_frame'] == 'odom' and values['base_frame'] == 'base_link'
+    assert values['storey_moves'] == '0'          # no mesh here: no storey test
     assert node.localizer.counters.updates >= 35
 
 

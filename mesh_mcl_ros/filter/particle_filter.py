@@ -77,7 +77,7 @@ class ParticleFilter:
         #: map mode with a hedge and ``filter.map_storey_test_beams``: the storey test
         self.storey_test = StoreyTest(storey_hedge, map_model, cfg, rng) \
             if map_model is not None and storey_hedge is not None \
-            and cfg.map_storey_test_beams > 0 else None
+            and cfg.map_storey_test_beams != 0 else None   # < 0: StoreyTest refuses it
         self.initialize()
 
     @property
@@ -155,9 +155,9 @@ class ParticleFilter:
     def test_storey(self, est: Estimate, points: np.ndarray) -> Estimate:
         """The storey test's step (``filter.storey_test``) for the estimate ``est`` and
         the scan ``points``: while ``est`` has converged and the map term was used, add the
-        scan to the test; when it calls for another storey, move the particles of the tracked
-        storey's height band (half ``floors.min_clearance_m`` either side of ``est``) by its
-        shift and return the new estimate. Not converged: the test forgets."""
+        scan to the test; when it calls for another storey, move the tracked storey's
+        particles there (:meth:`move_storey`) and return the new estimate. Not converged: the
+        test forgets."""
         if not est.converged:
             self.storey_test.reset()
             return est
@@ -166,10 +166,26 @@ class ParticleFilter:
         dz = self.storey_test.observe(self.particles, est.position, points)
         if dz is None:
             return est
-        band = storey_band(self.particles, float(est.position[2]),
-                           0.5 * self.storey_hedge.floors.min_clearance_m)
-        self.particles[band, 2] += dz
+        self.move_storey(float(est.position[2]), dz)
         return self.estimate()
+
+    def move_storey(self, z: float, dz: float) -> int:
+        """Move the particles of the storey at height ``z`` (the band of half
+        ``floors.min_clearance_m`` either side) to the storey ``dz`` metres away: each goes
+        to the same height above that storey's floor on its own vertical line (its own shift
+        closest to ``dz``, within the band's half height); a particle whose line has no
+        such floor (a smaller upper floor, an atrium) stays. x, y, heading, tilt and weights
+        are kept. Returns how many moved."""
+        half = 0.5 * self.storey_hedge.floors.min_clearance_m
+        band = np.flatnonzero(storey_band(self.particles, z, half))
+        moved = 0
+        for i, shifts in zip(band, self.storey_hedge.shifts(self.particles[band, :3])):
+            if len(shifts):
+                best = shifts[np.argmin(np.abs(shifts - dz))]
+                if abs(best - dz) < half:
+                    self.particles[i, 2] += best
+                    moved += 1
+        return moved
 
     def hedged(self, mog: MoG) -> MoG:
         """Map mode with a ``storey_hedge``: ``mog`` with ``filter.map_storey_weight`` of

@@ -11,17 +11,24 @@ and resampling drops them before they can add up a lead. The filter then sat up 
 on a wrong storey (``docs/results/stairwell/walk_errors.png``).
 
 This test keeps the evidence instead of the particles. Every converged step it takes
-``map_storey_test_poses`` particles of the tracked cluster (within ``map_storey_test_radius_m``
-of the estimate), copies them onto every other storey of the estimate's vertical line (the
-same x, y, heading and height above the floor, :class:`~mesh_mcl_ros.filter.storeys
-.StoreyHedge`), and scores ``map_storey_test_beams`` beams of the scan at all of them with the
-filter's beam model. Per storey the score is the log of the mean likelihood over the copies;
-the log-likelihood ratio of each other storey against the tracked one feeds a one-sided CUSUM
-(Page 1954: ``S <- max(0, S + llr)``), which forgets evidence for the tracked storey and adds
-up evidence against it. When a storey's sum passes ``map_storey_test_threshold`` the cloud
-moves there -- every particle in the tracked storey's height band goes up or down by the
-storey's shift -- and the sums restart. A storey that is not on the estimate's line this step
-(the estimate moved to where the building has other floors) drops its sum.
+``map_storey_test_poses`` particles of the tracked cluster (horizontally within
+``map_storey_test_radius_m`` of the estimate, on its storey), copies them onto every other
+storey of the estimate's vertical line (the same x, y, heading and height above the floor,
+:class:`~mesh_mcl_ros.filter.storeys.StoreyHedge`), and scores ``map_storey_test_beams``
+beams of the scan at all of them with the filter's beam model. Per storey the score is the
+log of the summed likelihood over the copies (the same count on every storey, so the log of
+the mean up to a constant that cancels); the log-likelihood ratio of each other storey
+against the tracked one feeds a one-sided CUSUM (Page 1954: ``S <- max(0, S + llr)``), which
+forgets evidence for the tracked storey and adds up evidence against it. When a storey's sum
+passes ``map_storey_test_threshold`` the cloud moves there (:meth:`~mesh_mcl_ros.filter
+.particle_filter.ParticleFilter.test_storey`) and the sums restart.
+
+The sums belong to storeys, not to shifts: each is keyed by its storey's floor height on the
+estimate's line, carried from step to step to the floor within half
+``floors.min_clearance_m`` of it (the line moves with the robot, and on a stair the floors
+under it change height), and all of them restart when the tracked storey itself changes
+without the test (the filter's own resampling moved the cloud). A storey that is not on the
+line this step (the estimate moved to where the building has other floors) drops its sum.
 
 The copies share the cloud's x, y error, so the ratio compares storeys at equal footing, and
 because it is evaluated on a few dozen poses it can afford many more beams than the 1000
@@ -43,9 +50,6 @@ from scipy.special import logsumexp
 
 from mesh_mcl_ros.config import FilterConfig
 from mesh_mcl_ros.errors import ConfigError
-
-#: shifts (metres) are compared after rounding to this many decimals
-_DECIMALS = 1
 
 
 class StoreyTest:
@@ -70,10 +74,14 @@ class StoreyTest:
         self.likelihood = likelihood
         self.cfg = cfg
         self.rng = rng
-        #: CUSUM sums, keyed by the shift (m, rounded) to the other storey
+        #: storeys closer than this (m, half ``floors.min_clearance_m``) are the same storey
+        self.tolerance_m = 0.5 * float(hedge.floors.min_clearance_m)
+        #: CUSUM sums, keyed by the other storey's floor height (m) on the estimate's line
         self.sums: dict[float, float] = {}
         #: the last step's log-likelihood ratios, keyed as ``sums`` (for plots and tests)
         self.last_llr: dict[float, float] = {}
+        #: the tracked storey's floor height (m) at the last step (None: none yet)
+        self.own: float | None = None
         #: how many times the cloud has moved to another storey
         self.moves = 0
 
@@ -81,6 +89,7 @@ class StoreyTest:
         """Forget all evidence (the filter lost track or was re-initialised)."""
         self.sums = {}
         self.last_llr = {}
+        self.own = None
 
     def observe(self, particles: np.ndarray, position: np.ndarray,
                 points: np.ndarray) -> float | None:
@@ -88,35 +97,47 @@ class StoreyTest:
         ``particles`` ``(N, 7)`` tracked at ``position`` ``(3,)``; returns the shift (m) to
         move the cloud by when a sum passed the threshold (the sums restart), else None."""
         c = self.cfg
-        shifts = self.hedge.shifts(np.asarray(position, float)[None, :])[0]
-        keys = [round(float(dz), _DECIMALS) for dz in shifts]
-        self.sums = {k: v for k, v in self.sums.items() if k in keys}
+        position = np.asarray(position, float)
+        own, others = self.hedge.levels(position[None, :])[0]
+        if self.own is not None and not abs(own - self.own) < self.tolerance_m:
+            self.sums = {}                 # the tracked storey changed: its evidence is moot
+        self.own = own
+        self.sums = {float(z): self._carried(z) for z in others}
         self.last_llr = {}
-        if not keys:
+        if len(others) == 0:
             return None
-        near = np.flatnonzero(np.linalg.norm(particles[:, :3] - position, axis=1)
-                              <= c.map_storey_test_radius_m)
+        near = np.flatnonzero(
+            (np.linalg.norm(particles[:, :2] - position[:2], axis=1) <= c.map_storey_test_radius_m)
+            & storey_band(particles, float(position[2]), self.tolerance_m))
         if len(near) == 0:
             return None
         pick = near if len(near) <= c.map_storey_test_poses \
             else self.rng.choice(near, c.map_storey_test_poses, replace=False)
         base = particles[pick]
-        offsets = np.concatenate([[0.0], shifts])
+        offsets = np.concatenate([[0.0], others - own])
         copies = np.repeat(base[None], len(offsets), axis=0)            # (S + 1, m, 7)
         copies[:, :, 2] += offsets[:, None]
         dirs, ranges = self._beams(points)
         log_l = self.likelihood.score(copies.reshape(-1, 7), dirs, ranges)[0]
         score = logsumexp(log_l.reshape(len(offsets), len(base)), axis=1)
-        for key, s in zip(keys, score[1:]):
+        for z, s in zip(others, score[1:]):
             llr = float(s - score[0])
-            self.last_llr[key] = llr
-            self.sums[key] = max(0.0, self.sums.get(key, 0.0) + llr)
+            self.last_llr[float(z)] = llr
+            self.sums[float(z)] = max(0.0, self.sums[float(z)] + llr)
         best = max(self.sums, key=self.sums.get)
         if self.sums[best] < c.map_storey_test_threshold:
             return None
         self.sums = {}
         self.moves += 1
-        return float(shifts[keys.index(best)])
+        return best - own
+
+    def _carried(self, z: float) -> float:
+        """The sum of the last step's storey within ``tolerance_m`` of height ``z`` (0 if
+        none)."""
+        for key, value in self.sums.items():
+            if abs(key - z) < self.tolerance_m:
+                return value
+        return 0.0
 
     def _beams(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``map_storey_test_beams`` random beams of the scan within the beam model's range:

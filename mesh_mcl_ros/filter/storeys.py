@@ -54,22 +54,29 @@ class StoreyHedge:
         self.floors = floors
         self.height_m = float(height_m)
 
-    def shifts(self, positions: np.ndarray) -> list[np.ndarray]:
-        """For every position ``(M, 3)``: the z shifts ``(S_i,)`` that put it at the same
-        height above each other storey's floor on its vertical line (empty: none)."""
+    def levels(self, positions: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """For every position ``(M, 3)``: ``(own, others)``, the height (m) of its own floor
+        (the highest floor below it on its vertical line; without one, ``height_m`` below
+        it) and the heights ``(S_i,)`` of the other storeys' floors on that line (empty:
+        none; a position whose line has no floor at all: ``(nan, empty)``)."""
         from mesh_mcl_ros.mesh.floors import floors_on_lines
 
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        out = [np.empty(0) for _ in range(len(pos))]
+        out = [(float('nan'), np.empty(0)) for _ in range(len(pos))]
         if len(pos) == 0:
             return out
         line, z = floors_on_lines(self.mesh_map, pos[:, :2], self.floors)
         for i in np.unique(line):
-            zs = z[line == i]
+            zs = np.asarray(z[line == i], dtype=np.float64)
             below = zs[zs <= pos[i, 2]]
-            own = below[-1] if len(below) else pos[i, 2] - self.height_m
-            out[i] = zs[np.abs(zs - own) >= self.floors.min_clearance_m] - own
+            own = float(below[-1]) if len(below) else float(pos[i, 2] - self.height_m)
+            out[i] = (own, zs[np.abs(zs - own) >= self.floors.min_clearance_m])
         return out
+
+    def shifts(self, positions: np.ndarray) -> list[np.ndarray]:
+        """For every position ``(M, 3)``: the z shifts ``(S_i,)`` that put it at the same
+        height above each other storey's floor on its vertical line (empty: none)."""
+        return [others - own for own, others in self.levels(positions)]
 
     def move(self, poses: np.ndarray, rng: np.random.Generator
              ) -> tuple[np.ndarray, np.ndarray]:
@@ -109,8 +116,11 @@ class StoreyHedge:
 
 def storey_hedge(mesh_map, cfg: Config, fc: FilterConfig | None = None) -> StoreyHedge | None:
     """The map-mode hedge of ``cfg`` (``fc``: its filter section as edited by the caller);
-    None when ``filter.map_inject_storeys`` and ``filter.map_storey_weight`` are 0."""
+    None when ``filter.map_inject_storeys``, ``filter.map_storey_weight`` and
+    ``filter.map_storey_test_beams`` are all 0 (the storey test needs the hedge's floors; a
+    hedge with the first two at 0 leaves injection and weights as without it)."""
     fc = cfg.filter if fc is None else fc
-    if fc.map_inject_storeys <= 0 and fc.map_storey_weight <= 0:
+    if fc.map_inject_storeys <= 0 and fc.map_storey_weight <= 0 \
+            and fc.map_storey_test_beams == 0:
         return None
     return StoreyHedge(mesh_map, cfg.floors, cfg.poses.height_mean_m)

@@ -404,6 +404,7 @@ class LocalizerNode(LifecycleNode):
             'rate_limited': loc.rate_limited,
             'no_motion': loc.no_motion,
             'resets': loc.resets,
+            'storey_moves': loc.storey_moves,
             'odom_rejected': self.counters.odom_rejected,
             'odom_out_of_order': loc.odom_out_of_order,
             'odom_frame': self.frames['odom'],
