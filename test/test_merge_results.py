@@ -76,6 +76,29 @@ def test_a_field_older_runs_lack_counts_as_the_value_they_ran_with(halves):
         merge_results(base, extra)
 
 
+def test_the_merge_keeps_what_each_call_recorded(halves):
+    """An older extra call lacks ``map_storey_test_beams`` (it ran without the test): the
+    joined run still knows that, call by call, so its command regenerates with the test off."""
+    _, base, extra = halves
+    base['meta']['map_storey_test_beams'] = 0
+    extra['meta'].pop('map_storey_test_beams', None)
+    joined = merge_results(base, extra)
+    assert [('map_storey_test_beams' in k) for k in joined['meta']['call_keys']] == [True, False]
+    again = merge_results(joined, _without(extra, 'diffusion'))
+    assert len(again['meta']['call_keys']) == len(again['meta']['commands']) == 3
+    commands = results_page.regenerate_commands(joined['meta'])
+    assert 'map_storey_test_beams=0' not in commands[0]
+    assert 'filter.map_storey_test_beams=0' in commands[1]
+
+
+def _without(results: dict, method: str) -> dict:
+    out = copy.deepcopy(results)
+    for table in (out['place_recognition'], out['recovery'], *out['mcl'].values()):
+        for key in (method, method + '+map'):
+            table.pop(key, None)
+    return out
+
+
 def test_runs_without_a_shared_row_are_refused(halves):
     _, base, extra = halves
     for rows in [extra['place_recognition'], extra['recovery'], *extra['mcl'].values()]:
@@ -106,7 +129,7 @@ def test_results_page_add_shows_the_joined_rows_and_both_commands(halves, tmp_pa
     # the recovery line lists the joined rows in the paper's order, not call by call
     rec = next(line for line in text.splitlines() if line.startswith('Recovery'))
     assert rec.index('Diffusion 0.30') < rec.index('Transformer Decoder 0.80') \
-        < rec.index('Confidence Pred. 1.00') < rec.index('random+map')
+        < rec.index('Confidence Pred. 1.00') < rec.index('Random + map likelihood 0')
     extra['meta']['seed'] = 5
     (tmp_path / 'extra' / 'results.json').write_text(json.dumps(extra))
     assert results_page.main(['--run', f'apartment={tmp_path / "base"}',
@@ -115,3 +138,19 @@ def test_results_page_add_shows_the_joined_rows_and_both_commands(halves, tmp_pa
     with pytest.raises(SystemExit):
         results_page.main(['--run', f'apartment={tmp_path / "base"}',
                            '--add', f'hall={tmp_path / "extra"}', '--out', str(out)])
+
+
+def test_tables_bold_the_best_paper_filter_row_and_the_best_map_row_apart(halves):
+    """The map-mode rows beat every paper-filter row; bolding them together would never mark
+    the paper-filter winner, the row comparable with the paper."""
+    from mesh_mcl_ros.evaluation.report import mcl_table
+
+    full, _, _ = halves
+    cont, reinit = full['mcl']['continuous'], full['mcl']['reinit']
+    lines = {line.split(' | ')[1]: line for line in mcl_table(cont, reinit, 'x').splitlines()[2:]}
+    best_paper = max((m for m in cont if not m.endswith('+map')),
+                     key=lambda m: cont[m]['recall@1'])
+    assert best_paper == 'decoder_conf'
+    conf = lines['Transformer Decoder w/ Confidence Pred.']
+    assert f"**{cont['decoder_conf']['recall@1']:.2f}**" in conf
+    assert '**' not in lines['Random']

@@ -106,3 +106,10 @@ def test_runs_older_than_the_storey_hedge_regenerate_with_it_off():
     new = {'command': 'mesh-mcl evaluate --world site', 'map_inject_storeys': 0.5,
            'map_storey_test_beams': 512}
     assert regenerate_commands(new) == ['mesh-mcl evaluate --world site']
+    # a merged run: each call regenerates from what it recorded
+    mixed = {'commands': ['mesh-mcl evaluate --world s', 'mesh-mcl evaluate --world s --set a=1'],
+             'call_keys': [['map_inject_storeys', 'map_storey_test_beams'],
+                           ['map_inject_storeys']], 'map_storey_test_beams': 0}
+    assert regenerate_commands(mixed) == [
+        'mesh-mcl evaluate --world s',
+        'mesh-mcl evaluate --world s --set filter.map_storey_test_beams=0 a=1']

@@ -10,9 +10,9 @@ share (the baselines, ``random`` and ``scancontext``, are in every run and draw 
 seeded stream) must be identical to the last digit; a difference means the queries, the config
 or the code moved between the calls, and the merge is refused.
 
-The merged ``meta`` keeps both commands (``commands``) and the summed ``elapsed_s``; its
-``command`` is the first run's. The figures are not merged: each run's PNGs show its own
-methods.
+The merged ``meta`` keeps both commands (``commands``), the meta keys each call recorded
+(``call_keys``) and the summed ``elapsed_s``; its ``command`` is the first run's. The
+figures are not merged: each run's PNGs show its own methods.
 """
 
 from __future__ import annotations
@@ -59,6 +59,13 @@ def _equal(a: Any, b: Any) -> bool:
     return a == b
 
 
+def _call_keys(meta: dict[str, Any]) -> list[list[str]]:
+    """Per call of a (possibly merged) run's ``meta``: the keys it recorded."""
+    if 'call_keys' in meta:
+        return [list(k) for k in meta['call_keys']]
+    return [sorted(k for k in meta if k != 'call_keys')]
+
+
 def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     """``base`` with the method rows of ``extra`` that it lacks (see the module docstring).
 
@@ -95,5 +102,8 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
     meta['models'] = {**me.get('models', {}), **mb.get('models', {})}
     meta['commands'] = (list(mb.get('commands', [mb.get('command', '')]))
                         + list(me.get('commands', [me.get('command', '')])))
+    # the meta keys each call recorded, in the order of ``commands``: what a call lacks is
+    # what the code did before the key existed (``results_page.regenerate_commands``)
+    meta['call_keys'] = _call_keys(mb) + _call_keys(me)
     meta['elapsed_s'] = float(mb.get('elapsed_s', 0.0)) + float(me.get('elapsed_s', 0.0))
     return out

@@ -91,13 +91,22 @@ def mcl_table(cont: dict[str, dict[str, float]], reinit: dict[str, dict[str, flo
     keys = _column_names(cont)
     head = ' | '.join(f'{_header_name(k)} Cont. | {_header_name(k)} Reinit' for k in keys)
     lines = [f'| Dataset | Model | {head} |', '|---|---|' + '---:|' * (2 * len(keys))]
-    best = {(k, mode): _best([rows[m][k] for m in rows], k)
-            for k in keys for mode, rows in (('c', cont), ('r', reinit))}
+    # the best of the paper-filter rows and the best of the map-mode (+map) rows, apart: the
+    # former are the ones comparable with the paper, and the map rows would outshine them all
+    best = {(k, mode, mapped): _best([rows[m][k] for m in rows if _mapped(m) == mapped], k)
+            for k in keys for mode, rows in (('c', cont), ('r', reinit))
+            for mapped in (False, True)}
     for i, method in enumerate(cont):
-        cells = ' | '.join(f'{_cell(cont[method][k], best[(k, "c")])} | '
-                           f'{_cell(reinit[method][k], best[(k, "r")])}' for k in keys)
+        g = _mapped(method)
+        cells = ' | '.join(f'{_cell(cont[method][k], best[(k, "c", g)])} | '
+                           f'{_cell(reinit[method][k], best[(k, "r", g)])}' for k in keys)
         lines.append(f'| {dataset if i == 0 else ""} | {_label(method)} | {cells} |')
     return '\n'.join(lines)
+
+
+def _mapped(method: str) -> bool:
+    """Whether a results key is a map-mode row (``METHOD+map``)."""
+    return method.endswith('+map')
 
 
 def recovery_table(recovery: dict[str, dict[str, dict]], dataset: str) -> str:
@@ -130,9 +139,13 @@ def tables_markdown(results: dict[str, Any], dataset: str) -> str:
         f'{meta.get("reinit_every", 10)} steps, scored at the last step of each segment.', '',
         mcl_table(results['mcl']['continuous'], results['mcl']['reinit'], dataset), '',
         '## Recovery from mode collapse', '',
-        f'All particles forced onto a wrong pose; recovered = estimate within '
-        f'{rec.get("radius_m", "?")} m within {rec.get("budget_steps", "?")} steps '
-        f'({rec.get("trials", "?")} trials; injection k = {rec.get("inject_k", "?")}).', '',
+        f'All particles forced onto a wrong pose; recovered = the estimate gets within '
+        f'{rec.get("radius_m", "?")} m and stays there to the end of the '
+        f'{rec.get("budget_steps", "?")}-step budget ({rec.get("trials", "?")} trials; '
+        f'injection k = {rec.get("inject_k", "?")}, in map mode `filter.map_inject_k`'
+        + (' and the storey hedge' if (meta.get('map_inject_storeys') or 0) > 0 else '')
+        + '; map-mode estimates without the registration). Steps: mean over the recovered '
+        'trials only.', '',
         recovery_table(results['recovery'], dataset), '',
     ]
     missing = meta.get('missing') or {}

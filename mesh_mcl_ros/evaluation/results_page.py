@@ -162,8 +162,7 @@ def table2(name: str, results: dict, world: str | None = None) -> list[str]:
     cont, reinit = results['mcl']['continuous'], results['mcl']['reinit']
     for m in _ordered(cont):
         c, r = cont[m], reinit.get(m, {})
-        label = METHOD_NAMES[m.split('+')[0]] + (' + map likelihood + registration'
-                                                 if m.endswith('+map') else '')
+        label = _row_name(m)
         cells = [f'{_f(c.get(f"recall@{k}"))} / {_f(r.get(f"recall@{k}"))}'
                  for k in RADII + ('0.25',)]
         cells.append(f'{_f(c.get("mean_error_m"))} / {_f(r.get("mean_error_m"))}')
@@ -188,9 +187,11 @@ REPRODUCIBILITY = (
     'filter / map mode; this page: 0.92 / 0.93) and Reinit 0.85 / 0.83 (0.80 / 0.83); the '
     'code of 2026-12-15 that wrote these rows gave exactly the same new numbers on that '
     "machine. The simulation differs too (the random baseline's place-recognition error, "
-    'which involves no network, moves in its fourth digit). Read differences of a few '
-    'hundredths between machines as noise; the spread between filter seeds on one machine '
-    'is larger (docs/studies/beam_focus).')
+    'which involves no network, moves in its fourth digit, and the ScanContext++ row, which '
+    "involves none either, moves from 0.35 to 0.30 in MCL Continuous between this page's "
+    'two apartment machines). Read differences of up to about 0.05 between machines as '
+    'noise; the spread between filter seeds on one machine is as large '
+    '(docs/studies/beam_focus).')
 
 
 #: Columns of the learning-curve figure's legend (one entry per training log).
@@ -257,8 +258,9 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
         rec = results.get('recovery', {})
         if rec:
             out += ['', 'Recovery from mode collapse (recovered fraction, with / without '
-                    'injection): ' + ', '.join(
-                        f'{METHOD_NAMES.get(m, m)} {v["with_injection"]["recovered_fraction"]:.2f}'
+                    "injection; map rows score the filter's estimate): " + ', '.join(
+                        f'{_row_name(m, False)} '
+                        f'{v["with_injection"]["recovered_fraction"]:.2f}'
                         f' / {v["without_injection"]["recovered_fraction"]:.2f}'
                         for m, v in ((m, rec[m]) for m in _ordered(rec)))]
         if name in links:
@@ -277,13 +279,23 @@ OLDER_DEFAULTS = (('map_inject_storeys', NO_HEDGE), ('map_storey_test_beams', NO
 
 
 def regenerate_commands(meta: dict) -> list[str]:
-    """The commands that reproduce a run's rows with today's code."""
+    """The commands that reproduce a run's rows with today's code, each call's from what
+    that call recorded (``call_keys`` of a merged run)."""
     commands = list(meta['commands'] if 'commands' in meta else [meta['command']])
-    off = ' '.join(o for key, o in OLDER_DEFAULTS if key not in meta)
-    if not off:
-        return commands
-    return [c.replace(' --set ', f' --set {off} ', 1) if ' --set ' in c
-            else f'{c} --set {off}' for c in commands]
+    keys = meta.get('call_keys') or [list(meta)] * len(commands)
+    out = []
+    for c, recorded in zip(commands, keys):
+        off = ' '.join(o for key, o in OLDER_DEFAULTS if key not in recorded)
+        out.append(c if not off else c.replace(' --set ', f' --set {off} ', 1)
+                   if ' --set ' in c else f'{c} --set {off}')
+    return out
+
+
+def _row_name(method: str, registration: bool = True) -> str:
+    """The page's name of a results key (``METHOD`` or ``METHOD+map``; the recovery
+    experiment's map rows score the filter's estimate, without the registration)."""
+    suffix = ' + map likelihood' + (' + registration' if registration else '')
+    return METHOD_NAMES[method.split('+')[0]] + (suffix if method.endswith('+map') else '')
 
 
 def _ordered(rows: dict) -> list[str]:
@@ -309,12 +321,12 @@ LIMITATIONS = '''\
   Hesai/Ouster in a real building differs in ways this does not model (intensity, multipath,
   glass, moving people, motion blur beyond the simulated de-skew).
 - Odometry is the paper's: ground-truth increments plus Gaussian noise.
-- Training is the CPU recipe (an hour on 2 cores, heading-canonical network, cached scans),
-  not the paper's 10-30 GPU-hours; the paper's rows come from its recipe on real data.
+- Training is the CPU recipe (one to four hours on 2 cores, heading-canonical network, cached
+  scans), not the paper's 10-30 GPU-hours; the paper's rows come from its recipe on real data.
 - One seed (1) is reported; the filter's map-mode settings were chosen on seed 2. Five walks
   are a small sample where the building is ambiguous: the stairwell's map-mode Continuous
-  Recall@1 m is 0.49 on seed 1 and 0.70 on seed 2 (two of five walks search for 75-90 steps
-  before their first fix), so differences of a few hundredths between rows mean little.'''
+  Recall@1 m is 0.76 on seed 1 and 0.58 on seed 2 (row "stairwell"), so differences of a few
+  hundredths between rows mean little.'''
 
 
 def main(argv: list[str] | None = None) -> int:
