@@ -46,8 +46,8 @@ def test_page_has_paper_and_our_rows(tmp_path):
     assert '| hall | light | 0.61 | 0.97 | 0.95 | 0.91 (Hilti) | – / – / 0.42 |' in text
     assert '| hall | 50 |' in text and '600 steps' in text
     assert 'mesh-mcl evaluate --world hall --model m.pt' in text
-    assert 'with / without injection): Transformer Decoder w/ Confidence Pred. 1.00 / 0.20' \
-        in text
+    assert ("with / without injection; map rows score the filter's estimate): "
+            'Transformer Decoder w/ Confidence Pred. 1.00 / 0.20') in text
 
 
 def test_missing_results_is_an_error(tmp_path, capsys):
