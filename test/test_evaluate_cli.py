@@ -75,6 +75,11 @@ def test_cli_reports_only_given_models(files, capsys):
     assert printed['meta']['seed'] == 3 and printed['meta']['as_built'] == 'none'
     assert printed['meta']['reinit_scored_steps'] == [10]
     assert printed['meta']['num_queries'] == 10
+    import hashlib
+    prov = printed['meta']['provenance']                  # what else the rows depend on
+    assert prov['model_sha256'] == {'decoder_conf': hashlib.sha256(conf.read_bytes()).hexdigest()}
+    assert prov['auto_precision'] in ('bf16', 'fp32') and prov['torch'] and prov['open3d']
+    assert prov['git_commit'] is None or len(prov['git_commit']) == 40
     for f in ('tables.md', 'config.yaml', 'README.md', 'recall_curves.png'):
         assert (out / f).is_file()
     cfg = Config.load(out / 'config.yaml')

@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     meta = {'dataset': dataset, 'world': args.world, 'mesh': args.mesh, 'as_built': level,
             'quick': bool(args.quick), 'models': files, 'command': command,
             'mesh_fingerprint': map_building.mesh_map.fingerprint,
-            'query_sensor': _query_sensor_meta(cfg)}
+            'query_sensor': _query_sensor_meta(cfg), 'provenance': provenance(files)}
     result = evaluate(map_building, sequences, sources, cfg, seed, missing, meta, progress)
     results = result.to_json()
     if args.out:
@@ -196,6 +196,44 @@ def command_line(args: argparse.Namespace) -> str:
     if args.set:
         parts += ['--set', *args.set]
     return ' '.join(shlex.quote(p) for p in parts)
+
+
+def provenance(files: dict[str, str]) -> dict:
+    """What else a row depends on, for ``meta.provenance``: the git commit of the code (and
+    whether the tree had changes; None outside a checkout), the sha256 of each model file,
+    what ``model.inference_precision: auto`` (the default) resolves to on this CPU (bf16 and
+    fp32 give different numbers), and the torch and Open3D versions."""
+    import hashlib
+    import subprocess
+
+    import open3d
+    import torch
+
+    from mesh_mcl_ros.model.precision import resolve_precision
+
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*argv: str) -> str | None:
+        try:
+            done = subprocess.run(['git', '-C', str(root), *argv], capture_output=True,
+                                  text=True, timeout=10, check=True)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip()
+
+    commit = git('rev-parse', 'HEAD')
+    status = git('status', '--porcelain', '--untracked-files=no') if commit else None
+    sha = {}
+    for name, path in files.items():
+        digest = hashlib.sha256()
+        with open(path, 'rb') as fh:
+            for block in iter(lambda: fh.read(1 << 20), b''):
+                digest.update(block)
+        sha[name] = digest.hexdigest()
+    return {'git_commit': commit, 'git_dirty': None if status is None else bool(status),
+            'model_sha256': sha,
+            'auto_precision': resolve_precision('auto', torch.device('cpu')),
+            'torch': torch.__version__, 'open3d': open3d.__version__}
 
 
 def _query_sensor_meta(cfg: Config) -> dict:
