@@ -294,10 +294,16 @@ class Trainer:
                 f'({self.scene.fingerprint[:16]}...); resume with the same --mesh or use a new '
                 '--out folder')
         saved = Config.from_dict(checkpoint_config(state['config']))
-        if saved.model != self.cfg.model or saved.heading != self.cfg.heading:
-            raise ModelFileError(f'{self._checkpoint_path()} was trained with another model '
-                                 'config; resume with the same --config/--set model.* values '
-                                 'or use a new --out folder')
+        changed = resume_changes(saved.to_dict(), self.given_cfg.to_dict())
+        if changed:
+            raise ModelFileError(
+                f'{self._checkpoint_path()} was trained with another config: '
+                + '; '.join(f'{k} {a!r} there, {b!r} now' for k, a, b in changed)
+                + '. Resume with the same values (its config.yaml), or use a new --out folder')
+        if saved.train.epochs != self.given_cfg.train.epochs:
+            log.warning('train.epochs %d -> %d on resume: the learning-rate schedule '
+                        '(train.schedule) is recomputed for the new length from here on',
+                        saved.train.epochs, self.given_cfg.train.epochs)
         self.net.load_state_dict(state['model'])
         self.optimizer.load_state_dict(state['optimizer'])
         torch.set_rng_state(state['torch_rng'])
@@ -309,6 +315,7 @@ class Trainer:
         self.nll_ema = None if math.isnan(ema) else ema
         self.start_epoch = int(state['epoch'])
         log.info('resumed from %s at epoch %d', self._checkpoint_path(), self.start_epoch)
+        self._write_logs()   # a run stopped between checkpoint and log write: heal them
 
     # ------------------------------------------------------------------ loop
     def run(self) -> TrainResult:
@@ -369,11 +376,11 @@ class Trainer:
     def _run(self) -> TrainResult:
         self.setup()
         lead = self.rank == 0
+        if self.resume:   # checked first: a refused resume leaves the folder as it was
+            self._load_checkpoint()
         if lead:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.given_cfg.dump(self.out_dir / 'config.yaml')
-        if self.resume:
-            self._load_checkpoint()
         tc = self.cfg.train
         val = validation_batches(self.scene, self.cfg) if lead and tc.val_size > 0 else []
         batches = iter(self.make_loader())
@@ -616,6 +623,37 @@ LEGACY_MODEL_DEFAULTS = {'hypothesis_heads': 'shared'}
 #: the value that meant "off": such a key is dropped when it holds that value (the run did
 #: not use it); any other value means the run used a removed option and cannot be resumed.
 REMOVED_KEYS = {('train', 'wta_decay_steps'): 0}
+
+
+#: Config keys a resumed run may change: where it runs and what it logs, and the settings
+#: only the run-time heading search reads (the per-epoch validation uses them, training does
+#: not). ``train.epochs`` may change too (a warning: the schedule is recomputed).
+RESUME_MAY_CHANGE = (
+    'train.num_workers', 'train.torch_threads', 'train.checkpoint_every', 'train.val_size',
+    'train.precision', 'train.epochs', 'model.inference_precision', 'model.inference_threads',
+    'heading.peak_ratio', 'heading.max_candidates', 'heading.min_wall_points',
+    'heading.normal_points', 'heading.keep_beta_ratio', 'heading.verify', 'heading.verify_tau_m',
+    'heading.verify_points', 'heading.verify_temperature', 'heading.verify_min_score',
+    'heading.verify_shift_steps', 'heading.verify_max_shift_m', 'heading.refine',
+    'heading.yaw_sigma_deg')
+#: Config sections training depends on (the others -- filter, node, eval, ... -- it never
+#: reads).
+RESUME_SECTIONS = ('sensor', 'noise', 'preprocess', 'mesh', 'floors', 'volume', 'poses',
+                   'model', 'heading', 'train')
+
+
+def resume_changes(saved: dict, now: dict) -> list[tuple[str, object, object]]:
+    """``[(dotted key, saved value, current value)]`` of the keys in
+    :data:`RESUME_SECTIONS` that differ between a checkpoint's config and the current one,
+    except :data:`RESUME_MAY_CHANGE`: what a resumed run must not change."""
+    out = []
+    for section in RESUME_SECTIONS:
+        a, b = saved.get(section) or {}, now.get(section) or {}
+        for key in sorted(set(a) | set(b)):
+            name = f'{section}.{key}'
+            if name not in RESUME_MAY_CHANGE and a.get(key) != b.get(key):
+                out.append((name, a.get(key), b.get(key)))
+    return out
 
 
 def checkpoint_config(config: dict) -> dict:

@@ -16,7 +16,8 @@ from mesh_mcl_ros.errors import ConfigError, ModelFileError
 from mesh_mcl_ros.geometry import quat_from_yaw, rotation, yaw_of
 from mesh_mcl_ros.mesh.walls import direction_histogram
 from mesh_mcl_ros.model.observation import ObservationModel
-from mesh_mcl_ros.train import checkpoint_config, read_checkpoint, Trainer, export_checkpoint
+from mesh_mcl_ros.train import (checkpoint_config, export_checkpoint, read_checkpoint,
+                                resume_changes, Trainer)
 from test_model import tiny_model_config
 
 
@@ -303,8 +304,19 @@ def test_foreign_or_corrupt_checkpoints_are_refused(tmp_path):
         Trainer(tiny_config(epochs=2), tmp_path, other, resume=True, progress=False).run()
     changed = tiny_config(epochs=2)
     changed.model.num_hypotheses = 4
-    with pytest.raises(ModelFileError, match='another model config'):
+    changed.train.lr = 3e-4
+    before = (tmp_path / 'config.yaml').read_text()
+    with pytest.raises(ModelFileError, match=r'model.num_hypotheses 3 there, 4 now; '
+                                             r'train.lr 0.001 there, 0.0003 now'):
         Trainer(changed, tmp_path, BoxRoomSource(), resume=True, progress=False).run()
+    assert (tmp_path / 'config.yaml').read_text() == before   # the refused config not written
+    # where it runs and the run-time heading search may change; the epoch count too
+    moved = tiny_config(epochs=1)
+    moved.train.torch_threads, moved.heading.verify, moved.model.inference_threads = 2, False, 2
+    assert resume_changes(tiny_config(epochs=1).to_dict(), moved.to_dict()) == []
+    moved.floors.min_clearance_m = 2.5
+    assert [k for k, _, _ in resume_changes(tiny_config().to_dict(), moved.to_dict())] == \
+        ['floors.min_clearance_m']
     ckpt.write_bytes(ckpt.read_bytes()[:1000])
     with pytest.raises(ModelFileError, match='not a readable checkpoint'):
         read_checkpoint(ckpt)
@@ -378,6 +390,18 @@ def test_cli_train_and_export_a_mesh_file(tmp_path, capsys):
     a = ObservationModel.load(out / 'model.pt', warmup=False)
     b = ObservationModel.load(tmp_path / 'exported.pt', warmup=False)
     assert a.mesh_fingerprint == b.mesh_fingerprint and a.volume_m3 == b.volume_m3 > 0
+    # The folder now holds a run: training into it again without --resume is refused
+    # before anything is touched, --resume with no run is refused, --overwrite starts anew.
+    log_before = (out / 'train_log.csv').read_text()
+    again = ['train', '--mesh', str(tmp_path / 'box.ply'), '--out', str(out), '--epochs', '1',
+             '--steps-per-epoch', '2', '--set', *tiny]
+    capsys.readouterr()
+    assert cli.main(again) == 1
+    assert 'holds a training run at epoch 1' in capsys.readouterr().err
+    assert (out / 'train_log.csv').read_text() == log_before
+    assert cli.main([*again[:4], str(tmp_path / 'empty'), *again[5:], '--resume']) == 1
+    assert 'nothing to resume' in capsys.readouterr().err
+    assert cli.main([*again, '--overwrite']) == 0
     # A checkpoint that is not one is refused with exit code 1 and a message.
     (tmp_path / 'bad.pt').write_bytes(b'nonsense')
     assert cli.main(['export', '--checkpoint', str(tmp_path / 'bad.pt'),

@@ -6,9 +6,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from pathlib import Path
 import sys
 
 from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.errors import InputError, ModelFileError
 
 log = logging.getLogger(__name__)
 
@@ -31,8 +33,36 @@ def register(sub: argparse._SubParsersAction) -> None:
                    'train.volume_scale_max x as many)')
     p.add_argument('--steps-per-epoch', type=int, help='shortcut for train.steps_per_epoch')
     p.add_argument('--resume', action='store_true', help='continue from DIR/checkpoint.pt')
+    p.add_argument('--overwrite', action='store_true',
+                   help='start anew in a DIR that holds a training run (its checkpoint, log '
+                   'and model are replaced; without this, such a DIR is refused)')
     p.add_argument('--json', action='store_true', help='print a JSON summary on stdout')
     p.set_defaults(func=run)
+
+
+def check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse, before the mesh is even loaded, an ``--out`` that holds a training run unless
+    ``--resume`` or ``--overwrite`` says what to do with it (hours of training are one
+    forgotten flag away), and a ``--resume`` with nothing to resume.
+
+    Raises:
+        InputError: naming the folder, the run's epoch and the flags to use.
+    """
+    from mesh_mcl_ros.train import CHECKPOINT_NAME, read_checkpoint
+
+    checkpoint = out / CHECKPOINT_NAME
+    if resume and overwrite:
+        raise InputError('--resume and --overwrite exclude each other')
+    if resume and not checkpoint.is_file():
+        raise InputError(f'nothing to resume: {checkpoint} does not exist (train without '
+                         '--resume to start, or point --out at the training folder)')
+    if not resume and not overwrite and checkpoint.is_file():
+        try:
+            epoch = f' at epoch {int(read_checkpoint(checkpoint)["epoch"])}'
+        except (ModelFileError, KeyError, TypeError, ValueError):
+            epoch = ''
+        raise InputError(f'{out} holds a training run{epoch} ({checkpoint}): continue it with '
+                         '--resume, start it anew with --overwrite, or choose another --out')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.set('train.epochs', args.epochs)
     if args.steps_per_epoch is not None:
         cfg.set('train.steps_per_epoch', args.steps_per_epoch)
+    check_out_dir(Path(args.out), args.resume, args.overwrite)
     mesh = load_building_mesh(args.mesh, cfg.mesh)
     result = Trainer(cfg, args.out, BuildingSource(mesh, cfg), resume=args.resume).run()
     if result.model_path is not None:
