@@ -32,6 +32,7 @@ import logging
 import os
 from pathlib import Path
 import sys
+import zipfile
 
 import numpy as np
 import torch
@@ -53,16 +54,31 @@ CHUNK = 64
 CACHE_TAG = 7_772_211
 
 
-def cache_signature(cfg: Config, fingerprint: str) -> str:
-    """sha256 of everything the cached scans depend on."""
+def cache_signature(cfg: Config, fingerprint: str, legacy: bool = False) -> str:
+    """sha256 of everything the cached scans depend on: the mesh, the cache's size and seed,
+    sensor, noise, preprocessing, poses, the floors they stand on, the mesh loading (door
+    leaves, IFC classes: what the cluttered copies close), the domain randomisation and
+    layout edits, and the grouping. ``legacy``: the signature caches were written with
+    before the floors, mesh and layout edits were in it (see :func:`load_or_build_cache`)."""
     m = cfg.model
+    d = cfg.to_dict()
     recipe = {'fingerprint': fingerprint, 'size': cfg.train.cache_size, 'seed': cfg.train.seed,
-              'sensor': cfg.to_dict()['sensor'], 'noise': cfg.to_dict()['noise'],
-              'preprocess': cfg.to_dict()['preprocess'], 'poses': cfg.to_dict()['poses'],
+              'sensor': d['sensor'], 'noise': d['noise'],
+              'preprocess': d['preprocess'], 'poses': d['poses'],
               'noise_scale_max': cfg.train.noise_scale_max, 'dropout_max': cfg.train.dropout_max,
               'clutter': [cfg.train.clutter_variants, cfg.train.clutter_fraction],
               'grouping': [m.sa_npoints, m.sa_radii, m.sa_nsamples]}
+    if not legacy:
+        recipe.update(floors=d['floors'], mesh=d['mesh'], layout_edits=cfg.train.layout_edits)
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()
+
+
+def _default_floors_mesh_layout(cfg: Config) -> bool:
+    """Whether ``cfg`` has the default floors, mesh and layout-edit settings (what a cache
+    with the legacy signature is taken to have been built with)."""
+    d, base = cfg.to_dict(), Config().to_dict()
+    return (d['floors'] == base['floors'] and d['mesh'] == base['mesh']
+            and cfg.train.layout_edits == Config().train.layout_edits)
 
 
 def _simulate_chunk(scene: Scene, n: int, rng: np.random.Generator, cfg: Config
@@ -132,20 +148,28 @@ def load_or_build_cache(path: Path, scene: Scene, cfg: Config, progress: bool = 
                         ) -> dict[str, np.ndarray]:
     """The cache at ``path`` if its recipe matches, else a new one written there atomically."""
     signature = cache_signature(cfg, scene.fingerprint)
+    # caches written before the floors, mesh and layout edits entered the signature: still
+    # valid when those are at their defaults (what nearly every such cache was built with)
+    accepted = {signature}
+    if _default_floors_mesh_layout(cfg):
+        accepted.add(cache_signature(cfg, scene.fingerprint, legacy=True))
     if path.is_file():
         try:
             with np.load(path) as data:
-                if str(data['signature']) == signature:
+                if str(data['signature']) in accepted:
                     log.info('reusing the scan cache %s', path)
                     return {k: data[k] for k in data.files if k != 'signature'}
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             pass
         log.warning('%s was built with another recipe (or is unreadable): rebuilding', path)
     cache = build_cache(scene, cfg, progress)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + '.tmp.npz')
-    np.savez(tmp, signature=np.array(signature), **cache)
-    os.replace(tmp, path)
+    tmp = path.with_name(f'{path.stem}.{os.getpid()}.tmp.npz')
+    try:
+        np.savez(tmp, signature=np.array(signature), **cache)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)     # interrupted mid-write: no 3 GB left behind
     return cache
 
 

@@ -63,6 +63,8 @@ log = logging.getLogger(__name__)
 #: ``format`` tag of checkpoints written by this trainer.
 CHECKPOINT_FORMAT = 'mesh_mcl_ros.checkpoint'
 CHECKPOINT_NAME = 'checkpoint.pt'
+#: Most points per training scan: the scan cache stores point indices as int16.
+MAX_CACHE_POINTS = 32767
 MODEL_NAME = 'model.pt'
 LOG_NAME = 'train_log.csv'
 CURVE_NAME = 'learning_curve.png'
@@ -145,7 +147,16 @@ def training_threads(requested: int, num_workers: int) -> int:
     training step 3-10x slower)."""
     if requested > 0:
         return int(requested)
-    return max(1, (os.cpu_count() or 1) - int(num_workers))
+    return max(1, usable_cores() - int(num_workers))
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity: a container or ``taskset``
+    limited to 2 cores of a large host gives 2, where ``os.cpu_count`` gives the host's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):       # not on Linux
+        return os.cpu_count() or 1
 
 
 def normalization_of(bounds: np.ndarray) -> tuple[np.ndarray, float]:
@@ -202,6 +213,24 @@ class Trainer:
             raise ConfigError('heading.mode walls/uniform trains on map-aligned scans, which '
                               'the cached data pipeline makes: set train.cache_size > 0 (e.g. '
                               '20000) or heading.mode=off (the paper)')
+        ranges = [('train.num_workers', tc.num_workers >= 0, '>= 0'),
+                  ('train.clutter_fraction', 0 <= tc.clutter_fraction <= 1, 'in [0, 1]'),
+                  ('train.dropout_max', 0 <= tc.dropout_max < 1, 'in [0, 1)'),
+                  ('train.lr_min_factor', 0 <= tc.lr_min_factor <= 1, 'in [0, 1]'),
+                  ('heading.negative_fraction', 0 <= cfg.heading.negative_fraction < 1,
+                   'in [0, 1)'),
+                  # the cache stores point indices as int16
+                  ('preprocess.num_points', 1 <= cfg.preprocess.num_points <= MAX_CACHE_POINTS,
+                   f'in [1, {MAX_CACHE_POINTS}]')]
+        for name, ok, what in ranges:
+            if not ok:
+                raise ConfigError(f'{name} must be {what}, got {cfg.get(name)!r}')
+        resolve_precision(tc.precision, torch.device('cpu'))   # a bad name fails here, early
+        if cfg.preprocess.num_points != cfg.model.num_points:
+            log.warning('preprocess.num_points %d != model.num_points %d: training sees %d '
+                        'points per scan, the exported model resamples run-time scans to %d',
+                        cfg.preprocess.num_points, cfg.model.num_points,
+                        cfg.preprocess.num_points, cfg.model.num_points)
 
     # ------------------------------------------------------------------ set-up
     def _setup_distributed(self) -> None:
@@ -406,6 +435,7 @@ class Trainer:
                     self._write_logs()
                     log.info('epoch %d: %s', epoch + 1,
                              ', '.join(f'{k} {v:.4g}' for k, v in row.items()))
+                    self._warn_if_gate_untrained(epoch + 1)
                 if self.world > 1:
                     dist.barrier()
         finally:
@@ -467,6 +497,22 @@ class Trainer:
             self.confidence_on = True
             log.info('step %d: MoG NLL %.3f < log V %.3f, training with the confidence NLL',
                      steps_done, self.nll_ema, log_v)
+
+    def _warn_if_gate_untrained(self, epochs_done: int) -> None:
+        """A confidence model still in its warm-up after twice the warm-up steps (the MoG NLL
+        has not beaten log V, Eq. 3 not yet in use): its gate beta stays untrained, and beta
+        weighs and prunes the run-time heading candidates. Say so, loudly, every epoch."""
+        tc = self.cfg.train
+        if not (self.cfg.model.head == 'decoder' and self.cfg.model.confidence) \
+                or self.confidence_on:
+            return
+        steps = epochs_done * tc.steps_per_epoch
+        if steps >= 2 * tc.confidence_warmup_steps or epochs_done == tc.epochs:
+            log.warning('after %d steps the MoG NLL (running mean %.3f) has not beaten log V '
+                        '= %.3f: the confidence gate is still untrained (its loss starts '
+                        'then); train longer, or check the learning curve',
+                        steps, float('nan') if self.nll_ema is None else self.nll_ema,
+                        math.log(self.scene.volume_m3))
 
     def train_step(self, batch: dict, use_confidence: bool = True) -> float:
         """One optimiser step on a :func:`mesh_mcl_ros.data.make_batch` dict -> loss value
@@ -572,6 +618,7 @@ class Trainer:
         last = self.history[-1] if self.history else {}
         training = {'epochs': len(self.history), 'steps_per_epoch': self.cfg.train.steps_per_epoch,
                     'volume_scale': self.volume_scale, 'cache_size': self.cfg.train.cache_size,
+                    'confidence_trained': bool(self.confidence_on),
                     **{k: v for k, v in last.items() if k.startswith('val_')}}
         return build_metadata(self.given_cfg, self.scene.fingerprint, self.scene.volume_m3,
                               center.tolist(), scale, training, self._wall_histogram())
@@ -715,8 +762,11 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
         raise ModelFileError(f'{checkpoint}: weights do not match its config ({exc})') from None
     history = state.get('history', [])
     last = history[-1] if history else {}
+    scale = volume_scale(cfg.train, float(state['volume_m3']))
     training = {'epochs': int(state['epoch']), 'steps_per_epoch': cfg.train.steps_per_epoch,
-                'volume_scale': volume_scale(cfg.train, float(state['volume_m3'])),
+                'volume_scale': scale,
+                'cache_size': scaled_train_config(cfg.train, scale).cache_size,
+                'confidence_trained': bool(state.get('confidence_on', False)),
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
     hist = state.get('wall_histogram')
     hist = None if hist is None or len(hist) == 0 else hist.numpy()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mesh_mcl_ros.cached_data import (build_cache, CachedBatches, load_or_build_cache,
-                                      negative_offsets)
+from mesh_mcl_ros.cached_data import (build_cache, cache_signature, CachedBatches,
+                                      load_or_build_cache, negative_offsets)
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.model.grouping import gather_points
 from mesh_mcl_ros.model.heading import rotation_z, wrap
@@ -104,6 +104,25 @@ def test_cache_file_is_reused_only_for_the_same_recipe(tmp_path):
     cfg.train.cache_size = 24
     third = load_or_build_cache(path, scene, cfg, progress=False)
     assert len(third['points']) == 24
+    # the floors the poses stand on are part of the recipe too
+    cfg.floors.min_clearance_m = 1.9
+    load_or_build_cache(path, scene, cfg, progress=False)
+    assert str(np.load(path)['signature']) == cache_signature(cfg, scene.fingerprint)
+    assert cache_signature(cfg, scene.fingerprint) != \
+        cache_signature(cache_config(cache_size=24), scene.fingerprint)
+    assert list(tmp_path.iterdir()) == [path]          # no temporary file left behind
+    # a cache written before floors / mesh / layout edits were in the signature is reused
+    # when they are at their defaults
+    cfg = cache_config(cache_size=24)
+    data = dict(np.load(path))
+    data['signature'] = np.array(cache_signature(cfg, scene.fingerprint, legacy=True))
+    np.savez(path, **data)
+    stamp = path.stat().st_mtime_ns
+    load_or_build_cache(path, scene, cfg, progress=False)
+    assert path.stat().st_mtime_ns == stamp
+    cfg.floors.min_clearance_m = 1.9                    # ... and rebuilt when they are not
+    load_or_build_cache(path, scene, cfg, progress=False)
+    assert path.stat().st_mtime_ns != stamp
 
 
 def test_cluttered_variants_feed_the_cache_and_leave_the_map_alone():

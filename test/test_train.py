@@ -387,6 +387,10 @@ def test_cli_train_and_export_a_mesh_file(tmp_path, capsys):
     rc = cli.main(['export', '--checkpoint', str(out / 'checkpoint.pt'),
                    '--out', str(tmp_path / 'exported.pt')])
     assert rc == 0
+    (tmp_path / 'models').mkdir()                  # folders: the training run's, the output
+    assert cli.main(['export', '--checkpoint', str(out), '--out', str(tmp_path / 'models')]) == 0
+    assert ObservationModel.load(tmp_path / 'models' / 'model.pt', warmup=False).metadata[
+        'training']['confidence_trained'] in (True, False)
     a = ObservationModel.load(out / 'model.pt', warmup=False)
     b = ObservationModel.load(tmp_path / 'exported.pt', warmup=False)
     assert a.mesh_fingerprint == b.mesh_fingerprint and a.volume_m3 == b.volume_m3 > 0
@@ -473,3 +477,31 @@ def test_trainer_applies_the_volume_rule_once(tmp_path):
     again = Trainer(cfg, tmp_path, BoxRoomSource(), resume=True, progress=False)
     again.run()  # resumed at epoch 2 of 2: nothing left, the rule is not applied twice
     assert len(again.history) == 2
+
+
+@pytest.mark.parametrize('key,value', [('preprocess.num_points', 40000),
+                                       ('train.clutter_fraction', 1.5),
+                                       ('train.dropout_max', 1.0), ('train.num_workers', -1),
+                                       ('heading.negative_fraction', 1.0),
+                                       ('train.precision', 'fp8')])
+def test_bad_training_values_are_refused_before_any_work(tmp_path, key, value):
+    cfg = tiny_config()
+    cfg.set(key, value)
+    with pytest.raises(ConfigError, match=key.split('.')[1] if key != 'train.precision'
+                       else 'precision'):
+        Trainer(cfg, tmp_path, BoxRoomSource(), progress=False)
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_gate_still_in_its_warm_up_is_reported(tmp_path, caplog):
+    """The MoG NLL of a few steps does not beat log V: the gate never trained. The log says
+    so and the model's metadata records it."""
+    cfg = tiny_config(epochs=1, confidence_warmup_steps=2)
+    caplog.set_level('WARNING')
+    trainer = Trainer(cfg, tmp_path, BoxRoomSource(), progress=False)
+    trainer.run()
+    if trainer.confidence_on:
+        pytest.fail('the tiny run beat log V in 5 steps; the scenario needs a slower start')
+    assert 'the confidence gate is still untrained' in caplog.text
+    model = ObservationModel.load(tmp_path / 'model.pt', warmup=False)
+    assert model.metadata['training']['confidence_trained'] is False

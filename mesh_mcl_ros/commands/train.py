@@ -78,7 +78,15 @@ def run(args: argparse.Namespace) -> int:
         cfg.set('train.steps_per_epoch', args.steps_per_epoch)
     check_out_dir(Path(args.out), args.resume, args.overwrite)
     mesh = load_building_mesh(args.mesh, cfg.mesh)
-    result = Trainer(cfg, args.out, BuildingSource(mesh, cfg), resume=args.resume).run()
+    try:
+        result = Trainer(cfg, args.out, BuildingSource(mesh, cfg), resume=args.resume).run()
+    except KeyboardInterrupt:
+        from mesh_mcl_ros.train import CHECKPOINT_NAME
+
+        if (Path(args.out) / CHECKPOINT_NAME).is_file():
+            print(f'interrupted: the last finished epoch is in {Path(args.out) / CHECKPOINT_NAME}'
+                  '; continue with the same command and --resume', file=sys.stderr)
+        raise
     if result.model_path is not None:
         log.info('model written to %s', result.model_path)
         if args.json:
