@@ -377,8 +377,13 @@ class Trainer:
     def _cached_batches(self):
         from mesh_mcl_ros.cached_data import CACHE_NAME, CachedBatches, load_or_build_cache
 
+        # DDP: rank 0 simulates and writes the cache, the other ranks then read it
+        if self.world > 1 and self.rank != 0:
+            dist.barrier()
         cache = load_or_build_cache(self.out_dir / CACHE_NAME, self.scene, self.cfg,
                                     self.progress and self.rank == 0)
+        if self.world > 1 and self.rank == 0:
+            dist.barrier()
         batches = CachedBatches(cache, self.cfg)
         tc = self.cfg.train
         negatives_possible = self.cfg.model.head == 'decoder' and self.cfg.model.confidence

@@ -328,11 +328,12 @@ def test_foreign_or_corrupt_checkpoints_are_refused(tmp_path):
         read_checkpoint(tmp_path / 'nothing.pt')
 
 
-def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
+def _ddp_worker(rank: int, world: int, port: int, out: str, cache_size: int = 0) -> None:
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
                       MASTER_ADDR='127.0.0.1', MASTER_PORT=str(port))
     torch.set_num_threads(1)
-    trainer = Trainer(tiny_config(epochs=1, steps_per_epoch=2, val_size=0), out,
+    trainer = Trainer(tiny_config(epochs=1, steps_per_epoch=2, val_size=0,
+                                  cache_size=cache_size), out,
                       BoxRoomSource(), progress=False, export=False)
     trainer.run()
     torch.save(trainer.net.state_dict(), os.path.join(out, f'rank{rank}.pt'))
@@ -357,6 +358,22 @@ def test_ddp_two_process_step_on_gloo(tmp_path):
     # Only rank 0 writes the training folder.
     assert (tmp_path / 'checkpoint.pt').is_file() and (tmp_path / 'train_log.csv').is_file()
     assert read_checkpoint(tmp_path / 'checkpoint.pt')['epoch'] == 1
+
+
+def test_ddp_ranks_share_one_scan_cache(tmp_path):
+    """With the scan cache, rank 0 writes it and rank 1 reads it: one file, no leftovers,
+    and the ranks still train in step."""
+    from mesh_mcl_ros.cached_data import CACHE_NAME
+
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, port, str(tmp_path), 16), nprocs=2, join=True)
+    assert sorted(p.name for p in tmp_path.glob('*.npz')) == [CACHE_NAME]
+    r0 = torch.load(tmp_path / 'rank0.pt', weights_only=True)
+    r1 = torch.load(tmp_path / 'rank1.pt', weights_only=True)
+    assert all(torch.equal(r0[k], r1[k]) for k in r0 if 'running_' not in k
+               and 'num_batches' not in k)
 
 
 def test_cli_train_and_export_a_mesh_file(tmp_path, capsys):
