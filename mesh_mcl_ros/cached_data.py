@@ -114,11 +114,9 @@ def build_cache(scene: Scene, cfg: Config, progress: bool = True) -> dict[str, n
     """
     tc, m = cfg.train, cfg.model
     n = int(tc.cache_size)
-    out: dict[str, list] = {'points': [], 'gt': [], 'yaw': []}
     levels = len(m.sa_npoints)
-    for lv in range(levels):
-        out[f'fps{lv}'] = []
-        out[f'ball{lv}'] = []
+    # allocated at the first chunk and filled in place: one copy in RAM, not two
+    out: dict[str, np.ndarray] = {}
     bar = tqdm(total=n, desc='simulating the scan cache', unit='scan', file=sys.stderr,
                disable=not progress, dynamic_ncols=True)
     done = 0
@@ -131,17 +129,20 @@ def build_cache(scene: Scene, cfg: Config, progress: bool = True) -> dict[str, n
         order = np.argsort(rng.random(scans.shape[:2]), axis=1)
         scans = np.take_along_axis(scans, order[..., None], axis=1)
         fps, ball = group_batch(scans, m.sa_npoints, m.sa_radii, m.sa_nsamples)
-        out['points'].append(scans)
-        out['gt'].append(poses[:, :3].astype(np.float32))
-        out['yaw'].append(yaw_of(poses[:, 3:]))
+        part = {'points': scans, 'gt': poses[:, :3].astype(np.float32),
+                'yaw': yaw_of(poses[:, 3:])}
         for lv in range(levels):
-            out[f'fps{lv}'].append(fps[lv].astype(np.int16))
-            out[f'ball{lv}'].append(ball[lv].astype(np.int16))
+            part[f'fps{lv}'] = fps[lv].astype(np.int16)
+            part[f'ball{lv}'] = ball[lv].astype(np.int16)
+        if not out:
+            out = {key: np.empty((n, *v.shape[1:]), v.dtype) for key, v in part.items()}
+        for key, v in part.items():
+            out[key][done:done + k] = v
         done += k
         chunk += 1
         bar.update(k)
     bar.close()
-    return {key: np.concatenate(v) for key, v in out.items()}
+    return out
 
 
 def load_or_build_cache(path: Path, scene: Scene, cfg: Config, progress: bool = True
