@@ -143,6 +143,8 @@ def test_reads_rosbags_style_objects():
 
 @pytest.mark.parametrize('field, dtype, scale, absolute', [
     ('timestamp', '<f8', 1.0, True),      # PandarXT: absolute seconds
+    ('timestamp', '<f8', 1e-9, True),     # Livox: absolute nanoseconds
+    ('timestamp', '<f8', 1.0, False),     # a driver writing offsets into `timestamp`
     ('time', '<f4', 1.0, False),          # Velodyne: seconds after the header stamp
     ('t', '<u4', 1e-9, False),            # Ouster: nanoseconds after the header stamp
 ])
@@ -154,7 +156,7 @@ def test_point_times_of_common_drivers(field, dtype, scale, absolute, rng):
     xyz[5] = np.nan
     for i, axis in enumerate('xyz'):
         rec[axis] = xyz[:, i]
-    rec[field] = (stamp / 1e9 + rel) if absolute else rel / scale
+    rec[field] = ((stamp / 1e9 + rel) if absolute else rel) / scale
     msg = pc2.to_msg(pc2.pack_structured(rec), stamp, 'lidar')
     pts, times = pc2.read_xyz_time(msg)
     assert len(pts) == len(times) == n - 1
@@ -162,6 +164,17 @@ def test_point_times_of_common_drivers(field, dtype, scale, absolute, rng):
     # no time field: None
     plain = pc2.to_msg(pc2.pack_structured(rec[['x', 'y', 'z']].copy()), stamp, 'lidar')
     assert pc2.read_xyz_time(plain)[1] is None
+
+
+def test_point_times_on_another_clock_are_not_trusted(rng):
+    """A LiDAR whose clock is 3 s off the host's: de-skewing with those times would move
+    every point by 3 s of motion; the times are dropped and the points kept."""
+    n, stamp = 40, 1_700_000_000_500_000_000
+    rec = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('timestamp', '<f8')])
+    rec['x'] = _points(rng, n)[:, 0]
+    rec['timestamp'] = stamp / 1e9 + 3.0 + np.linspace(0.0, 0.099, n)
+    pts, times = pc2.read_xyz_time(pc2.to_msg(pc2.pack_structured(rec), stamp, 'lidar'))
+    assert len(pts) == n and times is None
 
 
 @pytest.mark.parametrize('row_step', [0, 12])

@@ -131,3 +131,26 @@ def test_replay_executable_stops_cleanly_on_ctrl_c(tmp_path, rng):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=5.0)
+
+
+def test_a_topic_that_cannot_be_converted_is_dropped_not_fatal(tmp_path, rng, monkeypatch):
+    """A ROS 1 type whose fields differ in ROS 2 (CameraInfo's D/K/R/P) fails to re-encode:
+    that topic is reported and dropped, everything else is replayed."""
+    from mesh_mcl_ros.ros import bag_io
+
+    path = tmp_path / 'b.bag'
+    write_sample_bag(path, 'ros1', rng)
+    real = bag_io.BagMessage.cdr
+
+    def cdr(self):
+        if self.topic == TOPICS.ground_truth:
+            raise AttributeError("'PoseStamped' object has no attribute 'd'")
+        return real(self)
+
+    monkeypatch.setattr(bag_io.BagMessage, 'cdr', cdr)
+    options = ReplayOptions(remap={TOPICS.points: '/remapped_points'}, rate=5.0,
+                            wait_for_subscribers_s=5.0)
+    got, stats = _replay(path, options, n_expected=3 + 12)
+    assert stats.published[TOPICS.points] == 3 and stats.published[TOPICS.odom] == 12
+    assert stats.published[TOPICS.ground_truth] == 0 and not got['gt']
+    assert 'cannot convert' in stats.skipped_topics[TOPICS.ground_truth]

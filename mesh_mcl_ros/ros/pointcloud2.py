@@ -258,34 +258,49 @@ def read_xyz(msg: Any, return_mask: bool = False) -> np.ndarray:
 
 
 #: Per-point time fields of common drivers: name -> (seconds per unit, absolute?). Hesai
-#: (PandarXT): ``timestamp`` float64 absolute seconds; Velodyne: ``time`` float32 seconds
-#: after the header stamp; Ouster: ``t`` uint32 nanoseconds after the header stamp. A
-#: ``timestamp`` nearer zero than the header stamp is read as an offset too.
+#: (PandarXT): ``timestamp`` float64 absolute seconds; Livox: ``timestamp`` float64 absolute
+#: nanoseconds; Velodyne: ``time`` float32 seconds after the header stamp; Ouster: ``t``
+#: uint32 nanoseconds after the header stamp. A ``timestamp`` is read in whichever of
+#: absolute seconds, absolute nanoseconds or seconds after the stamp lands nearest the stamp.
 TIME_FIELDS = {'timestamp': (1.0, True), 'time': (1.0, False), 't': (1e-9, False)}
+#: Point times further than this from the header stamp (median), or spanning more than this,
+#: are on another clock or in another unit (a LiDAR not synchronised with the host): they are
+#: ignored (no de-skew) rather than trusted to move every point by the clock offset times
+#: the robot's speed. Seconds.
+MAX_POINT_TIME_OFFSET_S = 0.5
 
 
 def read_xyz_time(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
     """:func:`read_xyz` plus each kept point's capture time ``(N,)`` float64 absolute
-    seconds, from the first of :data:`TIME_FIELDS` the cloud has (None when it has none or
-    the field is not numeric)."""
+    seconds, from the first of :data:`TIME_FIELDS` the cloud has (None when it has none, the
+    field is malformed or not numeric, or the times are not near the header stamp:
+    :data:`MAX_POINT_TIME_OFFSET_S`)."""
     pts, finite = read_xyz(msg, return_mask=True)
     names = {s.name for s in _specs(msg)}
     name = next((n for n in TIME_FIELDS if n in names), None)
     if name is None:
         return pts, None
-    raw = read_points(msg, (name,))[name]
+    try:
+        raw = read_points(msg, (name,))[name]
+    except PointCloudError:          # a bad time field costs the de-skew, not the cloud
+        return pts, None
     if raw.dtype.kind not in 'fiu' or raw.ndim != 1:
         return pts, None
     scale, absolute = TIME_FIELDS[name]
     times = raw.astype(np.float64)[finite] * scale
+    if len(times) == 0 or not np.all(np.isfinite(times)):
+        return pts, None
     header = int(msg.header.stamp.sec) + int(msg.header.stamp.nanosec) * 1e-9
-    if absolute and len(times):
-        # a driver may still write offsets: take the reading that lands nearer the stamp
-        mid = float(np.nanmedian(times))
-        absolute = abs(mid - header) <= abs(mid)
-    if not absolute:
+    mid = float(np.median(times))
+    if absolute:
+        # absolute seconds, absolute nanoseconds (Livox) or offsets: the nearest the stamp
+        readings = [(abs(mid - header), times), (abs(mid * 1e-9 - header), times * 1e-9),
+                    (abs(mid), times + header)]
+        times = min(readings, key=lambda r: r[0])[1]
+    else:
         times = times + header
-    if not np.all(np.isfinite(times)):
+    if abs(float(np.median(times)) - header) > MAX_POINT_TIME_OFFSET_S \
+            or float(times.max() - times.min()) > MAX_POINT_TIME_OFFSET_S:
         return pts, None
     return pts, times
 

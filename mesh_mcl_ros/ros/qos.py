@@ -4,13 +4,14 @@
 topic              profile                                 nav2_amcl
 =================  ======================================  =================================
 points (sub)       sensor data: best effort, volatile *    scan: SensorDataQoS
-odom (sub)         reliable, volatile, depth odom_qos      (tf)
+odom (sub)         best effort, volatile, depth odom_qos   (tf)
 initialpose (sub)  reliable, volatile                      SystemDefaultsQoS
 pose (pub)         reliable, transient local, depth 1      amcl_pose: same
 particle_cloud     best effort, volatile (sensor data)     particle_cloud: SensorDataQoS
 hypotheses         reliable, volatile, depth 1             (none)
 diagnostics        reliable, volatile, depth 10            (diagnostic_updater)
 replay topics      reliable, volatile, depth REPLAY_DEPTH  (ros2 bag play default)
+/tf_static replay  reliable, transient local               tf2 static listeners: same
 /clock (replay)    reliable, volatile, depth 1             (compatible with any subscriber)
 =================  ======================================  =================================
 
@@ -44,7 +45,9 @@ def points(depth: int, reliable: bool = False) -> QoSProfile:
 
 
 def odom(depth: int) -> QoSProfile:
-    return _profile(depth, reliable=True)
+    """Best effort: matches reliable and best-effort odometry publishers (and a bag
+    replayed with the QoS it was recorded with)."""
+    return _profile(depth, reliable=False)
 
 
 def initialpose(depth: int) -> QoSProfile:
@@ -73,8 +76,10 @@ def diagnostics() -> QoSProfile:
     return _profile(DIAGNOSTICS_DEPTH, reliable=True)
 
 
-def replay() -> QoSProfile:
-    return _profile(REPLAY_DEPTH, reliable=True)
+def replay(latched: bool = False) -> QoSProfile:
+    """A replayed topic; ``latched`` (``/tf_static``) transient local, which tf2's static
+    listeners ask for and a volatile publisher would never serve."""
+    return _profile(REPLAY_DEPTH, reliable=True, latched=latched)
 
 
 def clock() -> QoSProfile:

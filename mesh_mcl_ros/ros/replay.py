@@ -34,6 +34,8 @@ NODE_NAME = 'mesh_mcl_replay'
 CLOCK_HZ = 40.0
 #: Longest single sleep, seconds (keeps Ctrl-C and stop requests responsive).
 MAX_SLEEP_S = 0.05
+#: Topics replayed transient local (latched), as their listeners ask for.
+LATCHED_TOPICS = frozenset({'/tf_static'})
 
 
 @dataclass
@@ -99,8 +101,9 @@ def play(node: Node, bag_path: str, options: ReplayOptions,
                 stats.skipped_topics[topic] = str(exc)
                 node.get_logger().warning(str(exc))
                 continue
-            pubs[topic] = node.create_publisher(cls, options.remap.get(topic, topic),
-                                                qos.replay())
+            pubs[topic] = node.create_publisher(
+                cls, options.remap.get(topic, topic),
+                qos.replay(latched=topic in LATCHED_TOPICS))
             stats.published[topic] = 0
         clock_pub = node.create_publisher(Clock, '/clock', qos.clock()) if options.clock \
             else None
@@ -131,7 +134,18 @@ def play(node: Node, bag_path: str, options: ReplayOptions,
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=stamp_msg(m.log_time_ns)))
                 stats.clock_msgs += 1
-            pubs[m.topic].publish(m.cdr())
+            if m.topic not in pubs:
+                continue                  # dropped: its messages cannot be re-encoded
+            try:
+                data = m.cdr()
+            except Exception as exc:      # a ROS 1 type whose fields differ in ROS 2
+                why = (f'{m.topic}: cannot convert to its ROS 2 type '
+                       f'({exc.__class__.__name__}: {exc}); not replayed')
+                node.get_logger().warning(why)
+                stats.skipped_topics[m.topic] = why
+                del pubs[m.topic]
+                continue
+            pubs[m.topic].publish(data)
             stats.published[m.topic] += 1
     return stats
 
