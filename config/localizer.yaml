@@ -13,6 +13,10 @@
       # empty: taken from the odometry message (header.frame_id / child_frame_id)
       odom_frame_id: ''
       base_frame_id: ''
+      # map -> odom on /tf after every update (needs tf2_msgs: a sourced ROS 2 install),
+      # stamped this long after the cloud (nav2_amcl's transform_tolerance)
+      tf_broadcast: true
+      transform_tolerance_s: 1.0
       # base -> lidar: x y z (m) qx qy qz qw
       lidar_extrinsic: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
       # nav2_amcl names: update after this much motion (m, rad) ...

@@ -620,6 +620,12 @@ class NodeConfig:
     #: Empty: taken from the odometry message.
     odom_frame_id: str = ''
     base_frame_id: str = ''
+    #: Broadcast ``global_frame_id`` -> odom on ``/tf`` after every update, as nav2_amcl does
+    #: (needs ``tf2_msgs``, i.e. a sourced ROS 2 install; without it the node says so once).
+    tf_broadcast: bool = True
+    #: The broadcast transform is stamped this far after the cloud, so that TF lookups up to
+    #: then succeed between updates (nav2_amcl's ``transform_tolerance``), seconds.
+    transform_tolerance_s: float = 1.0
     #: base -> lidar extrinsic: x y z (m) qx qy qz qw.
     lidar_extrinsic: list[float] = field(
         default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])

@@ -78,3 +78,11 @@ def circular_mean(angles: np.ndarray, weights: np.ndarray | None = None) -> floa
     """Weighted circular mean of angles (radians)."""
     w = np.ones_like(angles) if weights is None else weights
     return float(np.arctan2(np.sum(w * np.sin(angles)), np.sum(w * np.cos(angles))))
+
+
+def map_to_odom(map_base: np.ndarray, odom_base: np.ndarray) -> np.ndarray:
+    """The ``map -> odom`` pose ``(7,)`` that puts the base at ``map_base`` in the map when
+    the odometry has it at ``odom_base`` (both ``(7,)`` at the same instant):
+    ``map_base * odom_base^-1`` -- what a localizer broadcasts on TF (nav2_amcl's map ->
+    odom), so that map -> odom -> base gives the estimate."""
+    return compose(map_base, inverse(odom_base))

@@ -108,6 +108,9 @@ class Update:
     refined: bool = False
     refine_reason: str = 'off'
     refine_ms: float = 0.0
+    #: ``(7,)`` odom -> base at the cloud stamp (interpolated): with ``pose`` it gives the
+    #: map -> odom transform (:func:`mesh_mcl_ros.geometry.map_to_odom`).
+    odom: Optional[np.ndarray] = None
 
 
 class OdometryBuffer:
@@ -199,6 +202,8 @@ def validate_config(cfg: Config) -> None:
         ('node.odom_buffer_s', node.odom_buffer_s > 0, 'must be > 0 seconds'),
         ('node.max_predict_dt_s', node.max_predict_dt_s > 0, 'must be > 0 seconds'),
         ('node.time_jump_threshold_s', node.time_jump_threshold_s > 0, 'must be > 0 seconds'),
+        ('node.transform_tolerance_s', node.transform_tolerance_s >= 0,
+         'must be >= 0 seconds'),
         ('node.diagnostics_period_s', node.diagnostics_period_s > 0, 'must be > 0 seconds'),
         ('node.points_qos_depth', node.points_qos_depth >= 1, 'must be >= 1'),
         ('node.odom_qos_depth', node.odom_qos_depth >= 1, 'must be >= 1'),
@@ -367,7 +372,7 @@ class Localizer:
             converged=bool(estimate.converged), n_eff=n_eff, model_latency_ms=model_ms,
             process_latency_ms=(time.perf_counter() - t_start) * 1e3,
             counters=dataclasses.replace(self.counters), refined=refined is not None,
-            refine_reason=reason, refine_ms=refine_ms)
+            refine_reason=reason, refine_ms=refine_ms, odom=np.array(odom, dtype=np.float64))
 
     def _refine(self, points: np.ndarray, sensor_pose: np.ndarray, estimate: Estimate):
         """Scan-to-mesh registration of a converged estimate (``refine``): (the accepted

@@ -60,3 +60,24 @@ def test_readers_refuse_non_finite_input():
     values = conv.diagnostics_values(conv.diagnostics_to_msg(
         'n', 'h', False, 'not converged', {'converged': False, 'beta': 0.123456}, 0))
     assert values == {'converged': 'false', 'beta': '0.1235'}
+
+
+def test_map_to_odom_composes_back_to_the_estimate():
+    """map -> odom -> base must give the estimate: map_to_odom * odom_base == map_base, and
+    the message carries it with the frames and the stamp asked for."""
+    rng = np.random.default_rng(4)
+
+    def random_pose():
+        q = rng.normal(size=4)
+        return np.concatenate([rng.uniform(-5, 5, 3), q / np.linalg.norm(q)])
+
+    map_base, odom_base = random_pose(), random_pose()
+    m_o = geometry.map_to_odom(map_base, odom_base)
+    back = geometry.compose(m_o, odom_base)
+    np.testing.assert_allclose(back[:3], map_base[:3], atol=1e-9)
+    assert abs(abs(float(np.dot(back[3:], map_base[3:]))) - 1.0) < 1e-9
+    msg = conv.map_to_odom_msg(map_base, odom_base, 1_500_000_000, 'map', 'odom')
+    assert (msg.header.frame_id, msg.child_frame_id) == ('map', 'odom')
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1, 500_000_000)
+    t = msg.transform.translation
+    np.testing.assert_allclose([t.x, t.y, t.z], m_o[:3])

@@ -205,6 +205,15 @@ def test_walk_pose_converges_and_topics_are_complete(walked):
     assert values['dropped_scans'] == '0' and int(values['rate_limited']) > 0
     assert values['odom_frame'] == 'odom' and values['base_frame'] == 'base_link'
     assert values['storey_moves'] == '0'          # no mesh here: no storey test
+    # the map -> odom transform (broadcast on /tf where tf2_msgs exists) composes back
+    from mesh_mcl_ros import geometry
+    up = node.last_update
+    tf = node.map_to_odom(up, 5_000_000_000)
+    assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
+    assert tf.header.stamp.sec == 6                # + node.transform_tolerance_s
+    tr, rot = tf.transform.translation, tf.transform.rotation
+    back = geometry.compose(np.array([tr.x, tr.y, tr.z, rot.x, rot.y, rot.z, rot.w]), up.odom)
+    np.testing.assert_allclose(back[:3], up.pose[:3], atol=1e-6)
     assert node.localizer.counters.updates >= 35
 
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped, TransformStamped
 import numpy as np
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -48,6 +48,24 @@ def pose_to_msg(pose: np.ndarray) -> Pose:
     msg = Pose()
     msg.position.x, msg.position.y, msg.position.z = x, y, z
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = qx, qy, qz, qw
+    return msg
+
+
+def map_to_odom_msg(map_base: np.ndarray, odom_base: np.ndarray, stamp: int,
+                    map_frame: str, odom_frame: str) -> TransformStamped:
+    """The ``map_frame -> odom_frame`` transform (:func:`mesh_mcl_ros.geometry.map_to_odom`)
+    of a base pose in the map and the odometry's base pose at the same instant, stamped
+    ``stamp`` (integer nanoseconds; the node adds ``node.transform_tolerance_s``)."""
+    from mesh_mcl_ros.geometry import map_to_odom
+
+    x, y, z, qx, qy, qz, qw = (float(v) for v in map_to_odom(map_base, odom_base))
+    msg = TransformStamped()
+    msg.header.stamp = stamp_msg(stamp)
+    msg.header.frame_id = map_frame
+    msg.child_frame_id = odom_frame
+    t, r = msg.transform.translation, msg.transform.rotation
+    t.x, t.y, t.z = x, y, z
+    r.x, r.y, r.z, r.w = qx, qy, qz, qw
     return msg
 
 

@@ -18,8 +18,11 @@ Topics (names relative, remap as usual; nav2_amcl's equivalents in brackets):
 Inference never blocks the subscriptions: the cloud callback converts the message and stores
 it in a one-slot queue (a cloud still waiting there when the next arrives is counted as
 dropped); a worker thread runs :meth:`Localizer.process` and publishes. Malformed input is
-logged (throttled) and skipped: the node never dies on input. The map -> odom transform is not
-broadcast (tf2 is not part of this install); consumers use ``pose``.
+logged (throttled) and skipped: the node never dies on input. After every update the
+``node.global_frame_id`` -> odom transform goes out on ``/tf`` (``node.tf_broadcast``, stamped
+``node.transform_tolerance_s`` after the cloud, as nav2_amcl does) when ``tf2_msgs`` can be
+imported -- a sourced ROS 2 install; the PyPI wheels of this venv lack it, and then the node
+says so once and consumers use ``pose``.
 """
 
 from __future__ import annotations
@@ -41,6 +44,11 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Empty
 from visualization_msgs.msg import Marker, MarkerArray
+
+try:                                  # a sourced ROS 2 install has it; the PyPI wheels not
+    from tf2_msgs.msg import TFMessage
+except ImportError:                   # pragma: no cover - depends on the install
+    TFMessage = None
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import MeshMclError
@@ -145,6 +153,14 @@ class LocalizerNode(LifecycleNode):
         self.diagnostics_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics',
                                                                qos.diagnostics())
         self.map_mesh_pub = self.create_lifecycle_publisher(Marker, 'map_mesh', qos.map_mesh())
+        self.tf_pub = None
+        if self.config.node.tf_broadcast:
+            if TFMessage is None:
+                self.get_logger().warning(
+                    'node.tf_broadcast: tf2_msgs cannot be imported (source a ROS 2 install '
+                    'to get it), so no map -> odom transform is broadcast; use the pose topic')
+            else:
+                self.tf_pub = self.create_lifecycle_publisher(TFMessage, '/tf', qos.tf())
         self._stop = False
         self._worker = threading.Thread(target=self._run, name='localizer-worker', daemon=True)
         self._worker.start()
@@ -190,7 +206,7 @@ class LocalizerNode(LifecycleNode):
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_worker()
         for name in ('pose_pub', 'particles_pub', 'hypotheses_pub', 'diagnostics_pub',
-                     'map_mesh_pub'):
+                     'map_mesh_pub', 'tf_pub'):
             pub = getattr(self, name, None)
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
@@ -352,11 +368,27 @@ class LocalizerNode(LifecycleNode):
         frame = self.config.node.global_frame_id
         self.pose_pub.publish(conversions.estimate_to_msg(update.pose, update.covariance,
                                                           stamp_ns, frame))
+        transform = self.map_to_odom(update, stamp_ns)
+        if self.tf_pub is not None and transform is not None:
+            self.tf_pub.publish(TFMessage(transforms=[transform]))
         self.last_latency_ms = (time.perf_counter() - t_received) * 1e3
         self.last_update = update
         self.publish_particles(stamp_ns)
         self.hypotheses_pub.publish(conversions.mog_to_markers(update.mog, stamp_ns, frame))
         self.publish_diagnostics()
+
+    # ------------------------------------------------------------------ TF
+    def map_to_odom(self, update: Update, stamp_ns: int):
+        """The ``global_frame_id -> odom`` TransformStamped of ``update`` (stamped
+        ``node.transform_tolerance_s`` after the cloud), or None before the odometry has
+        named its frame."""
+        if update.odom is None or not self.frames['odom']:
+            return None
+        node = self.config.node
+        return conversions.map_to_odom_msg(
+            update.pose, update.odom,
+            stamp_ns + int(round(node.transform_tolerance_s * conversions.NS_PER_S)),
+            node.global_frame_id, self.frames['odom'])
 
     # ------------------------------------------------------------------ outputs
     def publish_map_mesh(self) -> bool:

@@ -13,6 +13,7 @@ diagnostics        reliable, volatile, depth 10            (diagnostic_updater)
 replay topics      reliable, volatile, depth REPLAY_DEPTH  (ros2 bag play default)
 /tf_static replay  reliable, transient local               tf2 static listeners: same
 /clock (replay)    reliable, volatile, depth 1             (compatible with any subscriber)
+/tf (pub)          reliable, volatile, depth 100           tf2 TransformBroadcaster: same
 =================  ======================================  =================================
 
 (*) reliable with ``node.points_qos_reliable``. A reliable publisher matches best-effort
@@ -27,6 +28,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 #: History depth of the replay's publishers.
 REPLAY_DEPTH = 10
 DIAGNOSTICS_DEPTH = 10
+#: Depth of /tf (tf2_ros.TransformBroadcaster's).
+TF_DEPTH = 100
 #: nav2's SensorDataQoS depth.
 SENSOR_DATA_DEPTH = 5
 
@@ -74,6 +77,11 @@ def map_mesh() -> QoSProfile:
 
 def diagnostics() -> QoSProfile:
     return _profile(DIAGNOSTICS_DEPTH, reliable=True)
+
+
+def tf() -> QoSProfile:
+    """``/tf``: what tf2's TransformBroadcaster uses (reliable, volatile, depth 100)."""
+    return _profile(TF_DEPTH, reliable=True)
 
 
 def replay(latched: bool = False) -> QoSProfile:
