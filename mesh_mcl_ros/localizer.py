@@ -453,13 +453,42 @@ class Localizer:
                          covariance: Optional[np.ndarray]) -> None:
         """Draw the particles around a base pose ``(7,)`` in the map frame with covariance
         ``(6, 6)`` (x, y, z m; roll, pitch, yaw rad; the ``initialpose`` topic; None: the
-        ``filter.init_sigma_*`` std-devs)."""
+        ``filter.init_sigma_*`` std-devs).
+
+        A pose from a 2-D tool (RViz's "2D Pose Estimate": z 0 with zero z variance) does not
+        know its storey: with a mesh, the particles are then spread over every standable
+        floor on the pose's vertical line, at the sensor height of the training poses
+        (``poses.height_mean_m``) above it, with ``filter.init_sigma_z_m``; the scans pick
+        the storey."""
         pose = np.asarray(pose_map_base, dtype=np.float64).reshape(7)
+        floors = self._floors_for_2d_pose(pose, covariance)
+        if floors is not None:
+            covariance = np.array(covariance, dtype=np.float64).reshape(6, 6)
+            covariance[2, :] = covariance[:, 2] = 0.0
+            covariance[2, 2] = self.config.filter.init_sigma_z_m ** 2
+            pose = pose.copy()
+            pose[2] = floors[0] + self.config.poses.height_mean_m - self.extrinsic[2]
         self.filter.set_pose(geometry.compose(pose, self.extrinsic),
                              None if covariance is None else
                              shift_covariance(pose, covariance, self.extrinsic[:3]))
+        if floors is not None and len(floors) > 1:
+            pick = self.filter.rng.integers(len(floors), size=len(self.filter.particles))
+            self.filter.particles[:, 2] += floors[pick] - floors[0]
         self._last_stamp = self._last_odom = self._stamp = None
         self._force_update = True
+
+    def _floors_for_2d_pose(self, pose: np.ndarray, covariance: Optional[np.ndarray]
+                            ) -> Optional[np.ndarray]:
+        """The floor heights (ascending) on the vertical line of a pose whose z is unknown
+        (zero z variance, z 0), or None (z given, no mesh, or no floor there)."""
+        if covariance is None or self.mesh_map is None or pose[2] != 0.0:
+            return None
+        if np.asarray(covariance, dtype=np.float64).reshape(6, 6)[2, 2] != 0.0:
+            return None
+        from mesh_mcl_ros.mesh.floors import floors_on_lines
+
+        _, z = floors_on_lines(self.mesh_map, pose[None, :2], self.config.floors)
+        return np.asarray(z, dtype=np.float64) if len(z) else None
 
     def request_nomotion_update(self) -> None:
         """Update at the next cloud regardless of motion and rate (nav2_amcl's service)."""

@@ -244,6 +244,35 @@ def test_set_initial_pose_and_reinitialize(rng):
     assert np.ptp(loc.particle_poses()[:, 0]) > 15.0
 
 
+def test_a_2d_pose_estimate_is_spread_over_the_storeys_of_its_line():
+    """RViz's 2D Pose Estimate sends z 0 with zero z variance: with a mesh the particles go
+    to both storeys of the two-storey test building at the training poses' sensor height,
+    half on each; a pose with a z variance keeps its z."""
+    from meshes import PITCH, two_storeys
+
+    class NoSource:
+        def predict(self, points):
+            raise AssertionError('not called')
+
+    cfg = Config()
+    cfg.set('filter.num_particles', 400)
+    loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
+                    np.random.default_rng(0), mesh_map=two_storeys())
+    clicked = geometry.make_pose([-3.0, 1.0, 0.0], geometry.quat_from_yaw(0.4))
+    cov = np.zeros((6, 6))
+    cov[0, 0] = cov[1, 1] = 0.25
+    cov[5, 5] = 0.07
+    loc.set_initial_pose(clicked, cov)
+    z = loc.particle_poses()[:, 2]
+    h = cfg.poses.height_mean_m
+    low, high = np.abs(z - h) < 0.4, np.abs(z - (PITCH + h)) < 0.4
+    assert np.all(low | high) and 0.35 < low.mean() < 0.65
+    assert 0.05 < z[low].std() < 0.2                         # filter.init_sigma_z_m
+    cov[2, 2] = 0.01
+    loc.set_initial_pose(clicked, cov)
+    assert abs(float(np.median(loc.particle_poses()[:, 2]))) < 0.05
+
+
 def test_shift_covariance_lever_arm():
     pose = geometry.make_pose([0, 0, 0], geometry.quat_from_yaw(0.0))
     cov = np.diag([0.0, 0.0, 0.0, 0.0, 0.0, 0.01])           # yaw only, 0.1 rad
