@@ -112,3 +112,30 @@ def test_read_poses_refuses_wrong_topic(tmp_path, rng):
         bag_io.read_poses(path, '/nope')
     with pytest.raises(BagError, match='expected one of'):
         bag_io.read_poses(path, TOPICS.points)
+
+
+@pytest.mark.parametrize('fmt', ['mcap', 'ros1'])
+def test_bags_of_one_sensor_each_are_read_as_one(fmt, tmp_path, rng):
+    """GrandTour ships each sensor in its own bag: the clouds in one, the odometry in
+    another; read together, their messages interleave in log-time order as from one bag."""
+    suffix = '.bag' if fmt == 'ros1' else ''
+    one, clouds, odom = (tmp_path / f'{n}{suffix}' for n in ('one', 'clouds', 'odom'))
+    written = write_sample_bag(one, fmt, rng)
+    with bag_io.BagWriter(clouds, fmt) as bag:
+        for t, pts, times in written['clouds']:
+            bag.write_cloud(TOPICS.points, t, 'hesai_lidar',
+                            pc2.pack_xt32(pts, times, np.arange(len(pts)) % 32))
+    with bag_io.BagWriter(odom, fmt) as bag:
+        for t, pose in written['odom']:
+            bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', pose, twist=np.arange(6.0))
+    with bag_io.BagReader([clouds, odom]) as bag:
+        assert set(bag.topics) == {TOPICS.points, TOPICS.odom}
+        order = [(m.topic, m.log_time_ns) for m in bag.messages()]
+    with bag_io.BagReader(one) as bag:
+        want = [(m.topic, m.log_time_ns) for m in bag.messages([TOPICS.points, TOPICS.odom])]
+    assert order == want and len(order) == 3 + 12
+    other_fmt = 'mcap' if fmt == 'ros1' else 'ros1'
+    other = tmp_path / ('other.bag' if other_fmt == 'ros1' else 'other')
+    write_sample_bag(other, other_fmt, rng, n_clouds=1, n_odom=1)
+    with pytest.raises(BagError, match='mix ROS 1 and ROS 2'):
+        bag_io.BagReader([one, other])

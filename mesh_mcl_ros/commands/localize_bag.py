@@ -70,7 +70,8 @@ class BagRun:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser('localize-bag', help='run the localizer on a bag offline')
-    p.add_argument('bag', help='ROS 1 .bag file or ROS 2 bag directory (.mcap / .db3)')
+    p.add_argument('bag', nargs='+', help='ROS 1 .bag file(s) or ROS 2 bag directory(ies) '
+                   '(.mcap / .db3); several: merged in time (one bag per sensor)')
     p.add_argument('--model', required=True, help='exported model file (mesh-mcl export)')
     p.add_argument('--mesh', required=True, help='the map: mesh / IFC file or a world name')
     p.add_argument('--gt', help='ground truth TUM file (default: the ground-truth topic)')
@@ -85,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def localize(bag_path: str | Path, localizer: Localizer, points_topic: str = '/points',
+def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: str = '/points',
              odom_topic: str = '/odom') -> BagRun:
     """Feed a bag's odometry and clouds (log-time order) through ``localizer``.
 
@@ -179,7 +180,8 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_tum(out / 'estimate.tum', Trajectory(result.stamps, result.poses))
     summary: dict = {
-        'bag': str(args.bag), 'updates': int(len(result.stamps)),
+        'bag': str(args.bag[0]) if len(args.bag) == 1 else [str(b) for b in args.bag],
+        'updates': int(len(result.stamps)),
         'counters': asdict(result.counters), 'clouds_rejected': result.clouds_rejected,
         'frames': result.frames,
         'converged_fraction': float(result.converged.mean()) if len(result.converged) else 0.0,

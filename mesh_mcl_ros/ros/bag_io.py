@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Optional
+from typing import Any, Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -238,12 +238,25 @@ class BagMessage:
 
 
 class BagReader:
-    """Read any of the three formats (context manager around ``rosbags`` ``AnyReader``)."""
+    """Read any of the three formats (context manager around ``rosbags`` ``AnyReader``).
 
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        if not self.path.exists():
-            raise BagError(f'bag {self.path} does not exist')
+    ``path`` may be a list of bags of one format (GrandTour ships each sensor in its own
+    bag): their messages are merged in log-time order.
+    """
+
+    def __init__(self, path: str | Path | Sequence[str | Path]) -> None:
+        paths = [path] if isinstance(path, (str, Path)) else list(path)
+        if not paths:
+            raise BagError('no bag given')
+        self.paths = [Path(p) for p in paths]
+        for p in self.paths:
+            if not p.exists():
+                raise BagError(f'bag {p} does not exist')
+        formats = {format_of(p) for p in self.paths}
+        if len(formats) > 1 and 'ros1' in formats:
+            raise BagError(f'bags {", ".join(map(str, self.paths))} mix ROS 1 and ROS 2; '
+                           'give bags of one kind')
+        self.path = self.paths[0]
         self.fmt = format_of(self.path)
         self._any: Any = None
         self.cdr_store = _typestore('mcap')
@@ -251,11 +264,12 @@ class BagReader:
     def __enter__(self) -> BagReader:
         from rosbags.highlevel import AnyReader
 
-        self._any = AnyReader([self.path], default_typestore=_typestore(self.fmt))
+        self._any = AnyReader(self.paths, default_typestore=_typestore(self.fmt))
         try:
             self._any.open()
         except Exception as exc:
-            raise BagError(f'cannot open bag {self.path}: {exc}') from None
+            raise BagError(f'cannot open bag {", ".join(map(str, self.paths))}: {exc}') \
+                from None
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -81,7 +81,7 @@ def message_class(msgtype: str) -> Any:
             from None
 
 
-def play(node: Node, bag_path: str, options: ReplayOptions,
+def play(node: Node, bag_path: str | list[str], options: ReplayOptions,
          should_stop: Callable[[], bool] = lambda: False) -> ReplayStats:
     """Publish the bag's messages from ``node`` in log-time order, paced by ``options.rate``.
 
@@ -161,7 +161,8 @@ def _wait_for_subscribers(pubs: list[Any], timeout_s: float,
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='replay', description=__doc__.split('\n')[0])
-    p.add_argument('bag', help='ROS 1 .bag file or ROS 2 bag directory (.mcap / .db3)')
+    p.add_argument('bag', nargs='+', help='ROS 1 .bag file(s) or ROS 2 bag directory(ies) '
+                   '(.mcap / .db3); several: merged in time (one bag per sensor)')
     p.add_argument('--remap', nargs='*', default=[], metavar='/OLD:=/NEW',
                    help='publish a bag topic under another name')
     p.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
