@@ -75,3 +75,36 @@ def test_localize_bag_needs_its_topics(tmp_path, rng):
                           init_sampler=uniform_sampler)
     with pytest.raises(BagError, match='--points-topic'):
         localize(path, loc, points_topic='/hesai/pandar')
+
+
+def test_a_cloud_waits_for_the_odometry_logged_after_it(tmp_path, rng):
+    """LiDAR / IMU odometry is logged after the scan it used (here 0.15 s late, within
+    node.odom_tolerance_s): each cloud is processed once odometry reaching its stamp has
+    been read, not with the odometry of 0.15 s before."""
+    stamps, base = walk(6.0)
+    odom = odom_of(base)
+    path = tmp_path / 'late'
+    with bag_io.BagWriter(path, 'mcap') as bag:
+        for i, t in enumerate(stamps):
+            t_ns = round(t * NS)
+            bag.write_odometry('/odom', t_ns, 'odom', 'base_link', odom[i],
+                               log_time_ns=t_ns + 150_000_000)
+            if i % 5 == 0:
+                pts = cloud(rng, 300)
+                bag.write_cloud('/points', t_ns, 'lidar',
+                                pc2.pack_xt32(pts, np.full(len(pts), t), np.zeros(len(pts))))
+    src = OracleSource(stamps, geometry.compose(base, EXTRINSIC)[:, :3])
+    loc = build_localizer(small_config(), np.random.default_rng(0), source=src,
+                          init_sampler=uniform_sampler)
+    src.clock = lambda: loc.current_stamp
+    covered = []
+    process = loc.process
+
+    def spy(t, points, times=None):
+        covered.append(loc.odometry.newest_stamp >= t)
+        return process(t, points, times)
+
+    loc.process = spy
+    result = localize(path, loc)
+    assert len(covered) >= 10 and all(covered[:-1])     # the last: the bag ended first
+    assert result.counters.dropped_no_odom == 0

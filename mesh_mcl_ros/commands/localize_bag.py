@@ -86,6 +86,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: ``localize-bag`` holds at most this many clouds waiting for the odometry past their end.
+MAX_PENDING_CLOUDS = 10
+
+
 def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: str = '/points',
              odom_topic: str = '/odom') -> BagRun:
     """Feed a bag's odometry and clouds (log-time order) through ``localizer``.
@@ -110,6 +114,18 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
                 raise BagError(f'bag {bag_path} has no topic {topic} (it has '
                                f'{sorted(bag.topics)}); use --points-topic / --odom-topic')
         total = bag.count(points_topic) + bag.count(odom_topic)
+        # a cloud waits until odometry past its last point has been read (LiDAR / IMU
+        # odometry is logged after the scan it used), at most MAX_PENDING_CLOUDS of them
+        pending: list[tuple[float, float, np.ndarray, Optional[np.ndarray]]] = []
+
+        def run(cloud) -> None:
+            update = localizer.process(cloud[0], cloud[2], cloud[3])
+            if update is not None:
+                stamps.append(update.stamp)
+                poses.append(update.pose)
+                converged.append(update.converged)
+                latency.append(update.model_latency_ms)
+
         for m in tqdm(bag.messages([points_topic, odom_topic]), total=total,
                       desc='localize-bag', unit='msg', file=sys.stderr):
             msg = m.msg
@@ -120,6 +136,8 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
                     continue
                 localizer.add_odometry(t, pose)
                 odom_t = [odom_t[0] if odom_t else t, t]
+                while pending and pending[0][1] <= t:
+                    run(pending.pop(0))
                 continue
             try:
                 points, times = read_xyz_time(msg)
@@ -130,12 +148,13 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
             frames['lidar'] = str(msg.header.frame_id)
             t_cloud = stamp_s(msg.header.stamp)
             cloud_t = [cloud_t[0] if cloud_t else t_cloud, t_cloud]
-            update = localizer.process(t_cloud, points, times)
-            if update is not None:
-                stamps.append(update.stamp)
-                poses.append(update.pose)
-                converged.append(update.converged)
-                latency.append(update.model_latency_ms)
+            end = t_cloud if times is None or not len(times) else max(t_cloud, float(times.max()))
+            pending.append((t_cloud, end, points, times))
+            while pending and (len(pending) > MAX_PENDING_CLOUDS
+                               or (odom_t and pending[0][1] <= odom_t[1])):
+                run(pending.pop(0))
+        for cloud in pending:             # the bag ended: what odometry there is
+            run(cloud)
     return BagRun(np.asarray(stamps, float), np.asarray(poses, float).reshape(-1, 7),
                   np.asarray(converged, bool), np.asarray(latency, float),
                   localizer.counters, rejected, frames,

@@ -285,6 +285,8 @@ class LocalizerNode(LifecycleNode):
             elif not want:
                 self.frames[key] = got
         self.localizer.add_odometry(stamp, pose)
+        with self._cond:
+            self._cond.notify_all()         # a cloud may be waiting for this odometry
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         frame = self.config.node.global_frame_id
@@ -328,10 +330,28 @@ class LocalizerNode(LifecycleNode):
                 for req in requests:
                     self._apply(req)
                 if slot is not None:
+                    self._wait_for_odometry(slot[0], slot[3])
                     self._process(*slot)
             except Exception:  # never let the worker die; log and go on
                 self.get_logger().error('localizer update failed:\n' + traceback.format_exc(),
                                         throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _wait_for_odometry(self, stamp_ns: int, times: Optional[np.ndarray]) -> None:
+        """Hold a cloud until odometry reaches its last point (LiDAR / IMU odometry comes
+        after the scan it used), at most ``node.odom_tolerance_s`` of wall time: then it is
+        processed with the odometry there is (held at the newest sample within that
+        tolerance), as before."""
+        end = stamp_ns / conversions.NS_PER_S
+        if times is not None and len(times):
+            end = max(end, float(np.max(times)))
+        odometry = self.localizer.odometry
+
+        def covered() -> bool:
+            newest = odometry.newest_stamp
+            return self._stop or (newest is not None and newest >= end)
+
+        with self._cond:
+            self._cond.wait_for(covered, timeout=self.config.node.odom_tolerance_s)
 
     def _apply(self, req: tuple[Any, ...]) -> None:
         if req[0] == 'reinitialize':
