@@ -232,6 +232,7 @@ class LocalizerNode(LifecycleNode):
         self._inputs = []
         with self._cond:
             self._slot = None
+            self._requests = []        # nothing left for the worker to publish while inactive
 
     def _stop_worker(self) -> None:
         with self._cond:
@@ -259,6 +260,12 @@ class LocalizerNode(LifecycleNode):
             self.get_logger().error(f'skipping an unreadable PointCloud2: {exc!r}',
                                     throttle_duration_sec=WARN_THROTTLE_S)
             return
+        if self.counters.clouds_received == 1:
+            self.get_logger().info(
+                f'first cloud: frame "{msg.header.frame_id}", {len(points)} points, '
+                f'{"with" if times is not None else "without"} usable point times; '
+                'node.lidar_extrinsic (base -> this frame) is '
+                f'{list(self.config.node.lidar_extrinsic)}')
         with self._cond:
             if self._slot is not None:  # replaced before the worker took it
                 if self.localizer.rate_limited(self._slot[0] / conversions.NS_PER_S):
