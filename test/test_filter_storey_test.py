@@ -41,16 +41,21 @@ def cloud_at(p, n=60, seed=1):
     return out
 
 
+def scans_from_storey_one(building, n, seed):
+    """``(truth pose on storey 1, the same pose one storey lower, n scans at the truth)``."""
+    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
+    low = truth.copy()
+    low[2] -= PITCH
+    rng = np.random.default_rng(seed)
+    return truth, low, [scan_at(building, truth[:3], 0.4, rng) for _ in range(n)]
+
+
 def test_a_cloud_one_storey_too_low_is_sent_up_and_a_right_one_stays(building):
     """Scans from storey 1 (each leads storey 1 by 6-9 nat here): with a threshold of 20 a
     cloud at the right x, y and heading on storey 0 gets the call to move up one storey
     (+PITCH) at the third scan -- the evidence adds up over scans -- and the sums restart;
     the same cloud on storey 1 gets no call in 20 scans and its sum stays at 0."""
-    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
-    low = truth.copy()
-    low[2] -= PITCH
-    rng = np.random.default_rng(4)
-    scans = [scan_at(building, truth[:3], 0.4, rng) for _ in range(20)]
+    truth, low, scans = scans_from_storey_one(building, 20, 4)
 
     wrong = make_test(building, map_storey_test_threshold=20.0)
     calls = []
@@ -101,11 +106,7 @@ def test_the_sums_belong_to_storeys_and_restart_when_the_tracked_one_changes():
     storey 1 by itself (no move of the test), every sum restarts: the evidence gathered for
     storey 1 against storey 0 says nothing about storey 2 against storey 1."""
     three = two_storeys(levels=3)
-    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
-    low = truth.copy()
-    low[2] -= PITCH
-    rng = np.random.default_rng(5)
-    scans = [scan_at(three, truth[:3], 0.4, rng) for _ in range(3)]
+    truth, low, scans = scans_from_storey_one(three, 3, 5)
     t = make_test(three, map_storey_test_threshold=1e9)
     t.observe(cloud_at(low), low[:3], scans[0])
     first = dict(t.last_llr)
@@ -155,10 +156,7 @@ def test_the_filter_runs_the_test_only_while_converged_and_on_a_mapped_step(buil
     from mesh_mcl_ros.filter.estimate import estimate_pose
 
     pf = map_filter(building)
-    truth = pose(-3.0, 1.0, PITCH + 0.7, 0.4)
-    scan = scan_at(building, truth[:3], 0.4, np.random.default_rng(2))
-    low = truth.copy()
-    low[2] -= PITCH
+    truth, low, (scan,) = scans_from_storey_one(building, 1, 2)
     pf.particles = cloud_at(low, n=200)
     pf.weights = np.full(200, 1 / 200)
     est = estimate_pose(pf.particles, pf.cfg, 200.0)
