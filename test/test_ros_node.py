@@ -468,3 +468,22 @@ def test_initial_pose_parameters_place_the_particles():
             assert abs(float(np.median(yaw)) - geometry.yaw_of(want[None, 3:])[0]) < 0.2
         finally:
             drv.close()
+
+
+def test_parameters_set_while_unconfigured_apply_at_configure_and_are_refused_after():
+    """Config parameters are read at configure: set while unconfigured they take effect
+    there; set while configured they are refused (not silently ignored)."""
+    stamps, base = walk(2.0)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides(**{'node.autostart': False}))
+        try:
+            assert node.set_parameters([Parameter('filter.num_particles', value=250)])[0] \
+                .successful
+            node.trigger_configure()
+            assert node.localizer.filter.particles.shape == (250, 7)
+            result = node.set_parameters([Parameter('filter.num_particles', value=300)])[0]
+            assert not result.successful and 'read at configure' in result.reason
+            assert node.get_parameter('filter.num_particles').value == 250
+            assert node.set_parameters([Parameter('use_sim_time', value=False)])[0].successful
+        finally:
+            node.destroy_node()

@@ -123,6 +123,8 @@ class LocalizerNode(LifecycleNode):
         #: why the last configure failed (None: it did not)
         self.configure_error: Optional[Exception] = None
         self._initial_pose_applied = False
+        self._config_names = frozenset(Config().flat())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         if self.config.node.autostart:
             self.trigger_configure()
             if self.configure_error is not None:
@@ -138,6 +140,9 @@ class LocalizerNode(LifecycleNode):
 
         self.configure_error = None
         try:
+            self.config = declare_config(self)   # what was set while unconfigured counts
+            self.frames = {'odom': self.config.node.odom_frame_id,
+                           'base': self.config.node.base_frame_id}
             validate_config(self.config)
             self.localizer = (self._core or CoreFactory())(self.config, self.get_logger())
         except MeshMclError as exc:
@@ -403,6 +408,19 @@ class LocalizerNode(LifecycleNode):
         self.publish_particles(stamp_ns)
         self.hypotheses_pub.publish(conversions.mog_to_markers(update.mog, stamp_ns, frame))
         self.publish_diagnostics()
+
+    def _on_set_parameters(self, params: list) -> Any:
+        """Config parameters are read at configure: while configured, a change would be
+        silently ignored, so it is refused with the way to apply it."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        changed = sorted(p.name for p in params if p.name in self._config_names)
+        if changed and self.localizer is not None:
+            return SetParametersResult(
+                successful=False,
+                reason=f'{", ".join(changed)}: read at configure; deactivate, clean up, set '
+                       'it and configure again')
+        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ TF
     def map_to_odom(self, update: Update, stamp_ns: int):
