@@ -487,3 +487,46 @@ def test_parameters_set_while_unconfigured_apply_at_configure_and_are_refused_af
             assert node.set_parameters([Parameter('use_sim_time', value=False)])[0].successful
         finally:
             node.destroy_node()
+
+
+def test_each_update_broadcasts_map_to_odom_where_tf2_msgs_exists(monkeypatch):
+    """The /tf wiring, with stand-ins for tf2_msgs (not installable from PyPI): every
+    update sends one map -> odom transform, stamped transform_tolerance_s after its cloud,
+    that composes with the odometry back to the published pose."""
+    from mesh_mcl_ros.ros import localizer_node
+
+    sent = []
+
+    class FakeTFMessage:
+        def __init__(self, transforms):
+            self.transforms = transforms
+
+    class FakePublisher:
+        def publish(self, msg):
+            sent.append(msg)
+
+    monkeypatch.setattr(localizer_node, 'TFMessage', FakeTFMessage)
+    rng = np.random.default_rng(2)
+    stamps, base = walk(6.0)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides(**{'node.autostart': False}))
+        monkeypatch.setattr(node, 'create_lifecycle_publisher',
+                            lambda cls, topic, qos_: FakePublisher() if topic == '/tf'
+                            else type(node).create_lifecycle_publisher(node, cls, topic, qos_))
+        node.trigger_configure()
+        node.trigger_activate()
+        drv = Driver(ctx, node)
+        try:
+            drive(drv, stamps, base, rng, 0, 250)
+            assert drv.spin_until(lambda: len(drv.poses) == node.localizer.counters.updates)
+        finally:
+            drv.close()
+    assert len(sent) == node.localizer.counters.updates >= 3
+    tf = sent[-1].transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
+    up = node.last_update
+    assert abs(conversions.stamp_ns(tf.header.stamp) - (round(up.stamp * NS) + NS)) <= 1
+    from mesh_mcl_ros import geometry
+    tr, rot = tf.transform.translation, tf.transform.rotation
+    back = geometry.compose(np.array([tr.x, tr.y, tr.z, rot.x, rot.y, rot.z, rot.w]), up.odom)
+    np.testing.assert_allclose(back[:3], up.pose[:3], atol=1e-6)
