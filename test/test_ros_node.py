@@ -518,10 +518,14 @@ def test_each_update_broadcasts_map_to_odom_where_tf2_msgs_exists(monkeypatch):
         drv = Driver(ctx, node)
         try:
             drive(drv, stamps, base, rng, 0, 250)
-            assert drv.spin_until(lambda: len(drv.poses) == node.localizer.counters.updates)
+            # (not drv.poses: a latched pose of another test's node may arrive there too)
+            assert drv.spin_until(lambda: node.localizer.counters.updates >= 3
+                                  and node.last_update is not None
+                                  and len(sent) == node.localizer.counters.updates)
+            drv.spin_until(lambda: False, 0.5)       # the worker finishes its last update
+            assert len(sent) == node.localizer.counters.updates
         finally:
             drv.close()
-    assert len(sent) == node.localizer.counters.updates >= 3
     tf = sent[-1].transforms[0]
     assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
     up = node.last_update
