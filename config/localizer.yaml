@@ -52,4 +52,4 @@
     preprocess:
       min_range_m: 0.5
       max_range_m: 20.0
-      num_points: 4096
+      num_points: 2048

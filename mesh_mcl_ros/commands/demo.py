@@ -72,8 +72,8 @@ def run(args: argparse.Namespace) -> int:
 NO_SHIPPED_MODEL = '''
 [demo] ==========================================================================
 [demo] No shipped model {path}.
-[demo] Training one that localizes takes hours on a CPU (see README, "Training the
-[demo] shipped model"). The demo now runs with the ground-truth ORACLE observation
+[demo] Training one that localizes takes hours on a CPU (see README, "Training a
+[demo] model for your own building"). The demo now runs with the ground-truth ORACLE observation
 [demo] source instead: a MoG centred on the true position plus decoys. This checks the
 [demo] ROS node, the particle filter, the bag and the pictures -- NOT the learned model.
 [demo] Pass --model FILE to localize with a model you trained.
