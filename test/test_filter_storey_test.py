@@ -229,3 +229,40 @@ def test_the_localizer_counts_and_logs_a_storey_move(building, caplog):
     assert up is not None and abs(up.pose[2] - truth[2]) < 0.3
     assert loc.counters.storey_moves >= 1
     assert 'storey test at' in caplog.text
+
+
+def test_the_model_share_holds_a_cloud_the_model_places_and_a_storey_blind_mog_adds_nothing(
+        building):
+    """``map_storey_test_model``: scans from storey 1 pull a cloud on storey 0 up (threshold
+    20: the call at the third scan, as above). With the model's weight in the scores (share
+    1) and a MoG sure of storey 0 -- the model disagrees with the map -- the ratios turn
+    negative and no call comes in five scans; a MoG with equal weight on both storeys gives
+    the map's ratios back (within 0.05 nat); share 0 ignores the MoG. (The model's vote is
+    bounded by Eq. 4's floor: log(1 + kappa p n / (1 - kappa)), ~9 nat for this sharp MoG
+    among 1000 particles, against the map's 6-9 nat per scan in this mesh.)"""
+    from mesh_mcl_ros.model.mog import MoG
+
+    truth, low, scans = scans_from_storey_one(building, 5, 4)
+    sure_low = MoG(means=[low[:3]], sigmas=[[0.2, 0.1]], weights=[1.0], beta=0.9)
+    blind = MoG(means=[low[:3], truth[:3]], sigmas=[[50.0, 0.3]] * 2, weights=[0.5, 0.5])
+    runs = {}
+    for name, share, mog in (('map', 1.0, None), ('zero', 0.0, sure_low),
+                             ('sure', 1.0, sure_low), ('blind', 1.0, blind)):
+        t = make_test(building, map_storey_test_threshold=20.0, map_storey_test_model=share)
+        calls, llr = [], []
+        for s in scans:
+            calls.append(t.observe(cloud_at(low, n=1000), low[:3], s, mog, 0.45))
+            llr.append(at(t.last_llr, PITCH))
+            if calls[-1] is not None:
+                break
+        runs[name] = (calls, llr)
+    assert runs['map'][0][2] == pytest.approx(PITCH, abs=0.05)
+    assert runs['zero'] == runs['map']
+    assert runs['sure'][0] == [None] * 5 and max(runs['sure'][1]) < 0.0
+    assert np.allclose(runs['blind'][1], runs['map'][1], atol=0.05)
+    assert runs['blind'][0][2] == pytest.approx(PITCH, abs=0.05)
+
+
+def test_the_model_share_must_lie_in_zero_one(building):
+    with pytest.raises(ConfigError, match='map_storey_test_model'):
+        make_test(building, map_storey_test_model=1.5)
