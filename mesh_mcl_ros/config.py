@@ -511,12 +511,6 @@ class FilterConfig:
     map_storey_test_poses: int = 32
     map_storey_test_radius_m: float = 1.0
     map_storey_test_threshold: float = 6.0
-    #: Share (0..1) of the model's own observation weight (Eq. 4 of the step's MoG at the
-    #: copies) in the storey test's scores: 0 (default) compares the storeys by the map alone,
-    #: 1 by the filter's whole observation model, so a model that knows its storey can hold
-    #: a cloud the as-built changes would otherwise pull to another storey. A MoG with equal
-    #: weight on every storey adds nothing. Measured in docs/studies/storey_test, section 9.
-    map_storey_test_model: float = 0.0
 
 
 @dataclass

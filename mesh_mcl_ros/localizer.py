@@ -218,8 +218,6 @@ def validate_config(cfg: Config) -> None:
          'must be > 0 metres'),
         ('filter.map_storey_test_threshold', cfg.filter.map_storey_test_threshold > 0,
          'must be > 0 nat'),
-        ('filter.map_storey_test_model', 0.0 <= cfg.filter.map_storey_test_model <= 1.0,
-         'must lie in [0, 1]'),
         ('preprocess.num_points', cfg.preprocess.num_points >= 1, 'must be >= 1'),
     ]
     for name, ok, what in checks:

@@ -35,7 +35,7 @@ from mesh_mcl_ros.filter.motion import apply_motion
 from mesh_mcl_ros.filter.resampling import systematic_resample
 from mesh_mcl_ros.filter.storey_test import StoreyTest, storey_band
 from mesh_mcl_ros.filter.weighting import (effective_sample_size, kappa_for,
-                                           normalize_log_weights, pose_log_weights)
+                                           log_observation_weights, normalize_log_weights)
 
 if TYPE_CHECKING:
     from mesh_mcl_ros.model.mog import MoG
@@ -144,28 +144,26 @@ class ParticleFilter:
         """The observation half of :meth:`step` (after :meth:`predict`): weigh by ``mog``
         (hedged, :meth:`hedged`) and the scan ``points`` in the mesh, resample, inject,
         estimate, and in map mode the storey test (:meth:`test_storey`)."""
-        weighed = self.hedged(mog)
-        self.update(weighed, points)
+        self.update(self.hedged(mog), points)
         self.resample()
         self.inject(mog)
         est = self.estimate()
         if points is not None and self.storey_test is not None:
-            est = self.test_storey(est, points, weighed)
+            est = self.test_storey(est, points)
         return est
 
-    def test_storey(self, est: Estimate, points: np.ndarray, mog: MoG | None = None) -> Estimate:
-        """The storey test's step (``filter.storey_test``) for the estimate ``est``, the scan
-        ``points`` and the MoG the step weighed with (used by ``map_storey_test_model``):
-        while ``est`` has converged and the map term was used, add the scan to the test; when
-        it calls for another storey, move the tracked storey's particles there
-        (:meth:`move_storey`) and return the new estimate. Not converged: the test forgets."""
+    def test_storey(self, est: Estimate, points: np.ndarray) -> Estimate:
+        """The storey test's step (``filter.storey_test``) for the estimate ``est`` and
+        the scan ``points``: while ``est`` has converged and the map term was used, add the
+        scan to the test; when it calls for another storey, move the tracked storey's
+        particles there (:meth:`move_storey`) and return the new estimate. Not converged: the
+        test forgets."""
         if not est.converged:
             self.storey_test.reset()
             return est
         if not self.map_used:
             return est
-        kappa = self._kappa(mog) if mog is not None else 0.0
-        dz = self.storey_test.observe(self.particles, est.position, points, mog, kappa)
+        dz = self.storey_test.observe(self.particles, est.position, points)
         if dz is None:
             return est
         self.move_storey(float(est.position[2]), dz)
@@ -208,10 +206,15 @@ class ParticleFilter:
         n = len(self.particles)
         if len(self.weights) != n:      # particles replaced from outside without weights
             self.weights = np.full(n, 1.0 / n)
-        kappa = self._kappa(mog)
+        yaws = geometry.yaw_of(self.particles[:, 3:]) if getattr(mog, 'uses_heading', False) \
+            else None
+        log_p = mog.log_likelihood(self.particles[:, :3], yaws) if yaws is not None \
+            else mog.log_likelihood(self.particles[:, :3])
+        # map mode's kappa only where injection can place full poses (MoGs with headings)
+        kappa = kappa_for(mog, self.cfg, self.map_model is not None and yaws is not None)
         with np.errstate(divide='ignore'):
             log_prior = np.log(self.weights)
-        log_w = log_prior + pose_log_weights(mog, self.particles, kappa, n)
+        log_w = log_prior + log_observation_weights(log_p, kappa, n)
         self.map_used = False
         if self.map_model is not None and points is not None:
             log_map = self.map_model.log_likelihood(self.particles, points, log_prior=log_prior)
@@ -224,12 +227,6 @@ class ParticleFilter:
                 self.map_used = True
         self.weights = normalize_log_weights(log_w)
         self.n_eff = effective_sample_size(self.weights)
-
-    def _kappa(self, mog: MoG) -> float:
-        """Eq. 4's kappa for ``mog``: map mode's only where injection can place full poses
-        (MoGs with headings)."""
-        return kappa_for(mog, self.cfg,
-                         self.map_model is not None and getattr(mog, 'uses_heading', False))
 
     def resample(self) -> None:
         """Systematic resampling; weights become uniform."""

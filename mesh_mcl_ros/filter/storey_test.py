@@ -34,13 +34,6 @@ The copies share the cloud's x, y error, so the ratio compares storeys at equal 
 because it is evaluated on a few dozen poses it can afford many more beams than the 1000
 particles. Off (``map_storey_test_beams`` 0) the filter draws no random number for it.
 
-By default the test listens to the map alone. ``map_storey_test_model`` (0..1) adds that
-share of the model's own observation weight (Eq. 4 of the step's MoG at each copy) to the
-copies' scores, so the test compares storeys by the filter's whole observation model: a
-model that knows its storey then holds a cloud that the as-built changes would pull to
-another one, and a MoG with equal weight on every storey changes nothing. The model's vote
-per scan is bounded by Eq. 4's floor, ``log(1 + kappa p n / (1 - kappa))``.
-
 Measured (``docs/studies/storey_test``, evaluation seed 2, map-mode Continuous Recall@1 m):
 in the stairwell with a MoG that knows x, y and heading but not the storey, 0.73 -> 0.96
 (5 filter seeds); the shipped apartment model under the light as-built 0.90 -> 0.90. A
@@ -57,7 +50,6 @@ from scipy.special import logsumexp
 
 from mesh_mcl_ros.config import FilterConfig
 from mesh_mcl_ros.errors import ConfigError
-from mesh_mcl_ros.filter.weighting import pose_log_weights
 
 
 class StoreyTest:
@@ -74,12 +66,10 @@ class StoreyTest:
 
     def __init__(self, hedge, likelihood, cfg: FilterConfig, rng: np.random.Generator) -> None:
         if cfg.map_storey_test_beams < 0 or cfg.map_storey_test_poses < 1 \
-                or cfg.map_storey_test_radius_m <= 0 or cfg.map_storey_test_threshold <= 0 \
-                or not 0.0 <= cfg.map_storey_test_model <= 1.0:
+                or cfg.map_storey_test_radius_m <= 0 or cfg.map_storey_test_threshold <= 0:
             raise ConfigError('filter.map_storey_test_beams must be >= 0, '
-                              'map_storey_test_poses >= 1, map_storey_test_radius_m > 0, '
-                              'map_storey_test_threshold > 0 and map_storey_test_model in '
-                              '[0, 1]')
+                              'map_storey_test_poses >= 1, map_storey_test_radius_m > 0 and '
+                              'map_storey_test_threshold > 0')
         self.hedge = hedge
         self.likelihood = likelihood
         self.cfg = cfg
@@ -102,16 +92,10 @@ class StoreyTest:
         self.own = None
 
     def observe(self, particles: np.ndarray, position: np.ndarray,
-                points: np.ndarray, mog=None, kappa: float = 0.0) -> float | None:
+                points: np.ndarray) -> float | None:
         """Add the scan ``points`` ``(P, 3)`` (sensor frame) to the sums for the cloud
         ``particles`` ``(N, 7)`` tracked at ``position`` ``(3,)``; returns the shift (m) to
-        move the cloud by when a sum passed the threshold (the sums restart), else None.
-
-        With ``filter.map_storey_test_model`` > 0 and the step's MoG ``mog`` (the one the
-        filter weighed with, its ``kappa``), each copy's score also holds that share of the
-        model's own observation weight (paper Eq. 4, :func:`~mesh_mcl_ros.filter.weighting
-        .pose_log_weights`): at 1 the test compares the storeys by the filter's whole
-        observation model, map and model, instead of by the map alone."""
+        move the cloud by when a sum passed the threshold (the sums restart), else None."""
         c = self.cfg
         position = np.asarray(position, float)
         own, others = self.hedge.levels(position[None, :])[0]
@@ -134,11 +118,7 @@ class StoreyTest:
         copies = np.repeat(base[None], len(offsets), axis=0)            # (S + 1, m, 7)
         copies[:, :, 2] += offsets[:, None]
         dirs, ranges = self._beams(points)
-        flat = copies.reshape(-1, 7)
-        log_l = self.likelihood.score(flat, dirs, ranges)[0]
-        if c.map_storey_test_model > 0.0 and mog is not None:
-            log_l = log_l + c.map_storey_test_model * pose_log_weights(
-                mog, flat, kappa, len(particles))
+        log_l = self.likelihood.score(copies.reshape(-1, 7), dirs, ranges)[0]
         score = logsumexp(log_l.reshape(len(offsets), len(base)), axis=1)
         for z, s in zip(others, score[1:]):
             llr = float(s - score[0])

@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import FilterConfig
 
 if TYPE_CHECKING:
@@ -43,17 +42,6 @@ def log_observation_weights(log_p_mog: np.ndarray, kappa: float, n: int) -> np.n
     if kappa >= 1.0:
         return log_p
     return np.logaddexp(np.log1p(-kappa) - np.log(n), np.log(kappa) + log_p)
-
-
-def pose_log_weights(mog: 'MoG', poses: np.ndarray, kappa: float, n: int) -> np.ndarray:
-    """``log w(r)`` ``(M,)`` of the poses ``(M, 7)`` among ``n`` particles: Eq. 4 on the
-    MoG's density at their positions -- and at their headings where the MoG has them
-    (``uses_heading``)."""
-    if getattr(mog, 'uses_heading', False):
-        log_p = mog.log_likelihood(poses[:, :3], geometry.yaw_of(poses[:, 3:]))
-    else:
-        log_p = mog.log_likelihood(poses[:, :3])
-    return log_observation_weights(log_p, kappa, n)
 
 
 def normalize_log_weights(log_w: np.ndarray) -> np.ndarray:
