@@ -12,12 +12,14 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
 
 import numpy as np
 from PIL import Image
 import pytest
 import yaml
 
+from conftest import REPO
 from mesh_mcl_ros import cli, demo
 from mesh_mcl_ros.errors import InputError, ModelFileError
 from mesh_mcl_ros.plots import demo_plots
@@ -214,6 +216,10 @@ def test_cli_falls_back_to_the_oracle_without_a_shipped_model(tmp_path, monkeypa
     assert seen['opts'].oracle is True
     err = capsys.readouterr().err
     assert 'No shipped model' in err and 'NOT the learned model' in err
+    # the README section it points to exists
+    flat = ' '.join(err.replace('[demo]', ' ').split())
+    section = re.search(r'see README, "([^"]+)"', flat).group(1)
+    assert f'## {section}\n' in (REPO / 'README.md').read_text()
 
 
 def test_cli_uses_a_given_model_without_the_oracle(tmp_path, monkeypatch):

@@ -73,9 +73,10 @@ NO_SHIPPED_MODEL = '''
 [demo] ==========================================================================
 [demo] No shipped model {path}.
 [demo] Training one that localizes takes hours on a CPU (see README, "Training a
-[demo] model for your own building"). The demo now runs with the ground-truth ORACLE observation
-[demo] source instead: a MoG centred on the true position plus decoys. This checks the
-[demo] ROS node, the particle filter, the bag and the pictures -- NOT the learned model.
+[demo] model for your own building"). The demo now runs with the ground-truth
+[demo] ORACLE observation source instead: a MoG centred on the true position plus
+[demo] decoys. This checks the ROS node, the particle filter, the bag and the
+[demo] pictures -- NOT the learned model.
 [demo] Pass --model FILE to localize with a model you trained.
 [demo] ==========================================================================
 '''
