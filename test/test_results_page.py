@@ -65,6 +65,18 @@ def test_the_bar_shows_only_for_the_as_built_variant_it_is_set_for(tmp_path):
     assert '| hall (heavy) | heavy | 0.61 | 0.97 | – | 0.91 (Hilti) |' in out.read_text()
 
 
+def test_a_mesh_run_gets_its_bar_from_the_first_word_of_its_row_name(tmp_path):
+    # an IFC evaluation has no world in its meta: 'fzk_haus, retrained' is the FZK-Haus
+    d = _results(tmp_path)
+    r = json.loads((d / 'results.json').read_text())
+    r['meta']['world'] = None
+    (d / 'results.json').write_text(json.dumps(r))
+    out = tmp_path / 'page.md'
+    assert results_page.main(['--run', f'fzk_haus, retrained (fp32)={d}',
+                              '--out', str(out)]) == 0
+    assert '| fzk_haus, retrained (fp32) | light | 0.61 | 0.97 | 0.90 | – |' in out.read_text()
+
+
 def test_curves_draws_every_training_log_and_the_page_shows_it(tmp_path):
     d = _results(tmp_path)
     logs = []

@@ -103,7 +103,8 @@ def summary(runs: dict[str, dict]) -> list[str]:
            'right storey (paper filter / map) |',
            '|---|---|---:|---:|---:|---:|---:|---:|']
     for name, r in runs.items():
-        world = r['meta'].get('world') or name
+        # a mesh run (an IFC) has no world: its row name's first word names the building
+        world = r['meta'].get('world') or name.split(',')[0].split(' (')[0]
         as_built = r['meta'].get('as_built')
         bar = BARS.get(name, BARS.get(world)) if as_built == BARS_AS_BUILT else None
         cont = r['mcl']['continuous']
