@@ -689,6 +689,50 @@ class NodeConfig:
 
 
 @dataclass
+class LocateConfig:
+    """Single-scan global localization, ``mesh-mcl locate`` (``mesh_mcl_ros.locate``; beyond
+    the paper): candidate poses, scored against the mesh by the beam model of
+    ``filter.map_*``, the best registered by ``refine``."""
+
+    #: Without a model, candidate positions are the standable floor (``floors``) thinned to
+    #: one point per ``grid_m`` cell; with a model, a ``grid_m`` grid of radius
+    #: ``model_radius_m`` round every MoG component's mean.
+    grid_m: float = 0.25
+    model_radius_m: float = 2.0
+    #: Sensor heights above the floor tried without a model, metres (``poses.height_min_m``
+    #: to ``poses.height_max_m`` in these steps); with a model, heights within
+    #: ``model_height_m`` of every component's mean.
+    height_step_m: float = 0.1
+    model_height_m: float = 0.3
+    #: Headings: the wall-based heading search (``heading.*``); where it finds too few wall
+    #: normals, ``uniform_yaws`` evenly spaced yaws (10 degrees apart: within the
+    #: registration's reach, ``refine.max_step_deg``). The search reads the wall normals of
+    #: ``heading_points`` of the prepared scan's points (0: all; the filter reads
+    #: ``heading.normal_points`` for speed -- too few walls of the PCL room scan, 48 of the
+    #: 50 needed, where all 2048 points give 204).
+    uniform_yaws: int = 36
+    heading_points: int = 0
+    #: Two passes of the beam model: every candidate with ``coarse_beams`` beams, the best
+    #: ``keep`` again with ``fine_beams``; candidates scored ``chunk`` at a time (memory:
+    #: chunk x beams ray casts).
+    coarse_beams: int = 64
+    fine_beams: int = 512
+    keep: int = 256
+    chunk: int = 16384
+    #: Distinct hypotheses reported: farther than ``distinct_m`` or ``distinct_deg`` from every
+    #: better one; the best ``top`` of them are registered (``refine.*``) and ranked by the
+    #: registration (accepted first, then inlier fraction).
+    distinct_m: float = 1.0
+    distinct_deg: float = 20.0
+    top: int = 5
+    #: The answer is called ambiguous when the second hypothesis is registered too and scores
+    #: within this of the best (fine beam score: ``filter.map_weight`` x log-likelihood; 1.0
+    #: is ~20 nats over 512 beams). Identical storeys tie exactly; in the stairwell world a
+    #: scan on the top storey scored 4.6 there and 4.6 on the ground floor.
+    ambiguous_margin: float = 1.0
+
+
+@dataclass
 class InitialPoseConfig:
     """A known start pose (nav2_amcl's ``set_initial_pose`` and ``initial_pose.x / y / z /
     yaw``; here ``initial_pose.set`` and the same four names): applied when the node first
@@ -722,6 +766,7 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     node: NodeConfig = field(default_factory=NodeConfig)
     initial_pose: InitialPoseConfig = field(default_factory=InitialPoseConfig)
+    locate: LocateConfig = field(default_factory=LocateConfig)
 
     # ------------------------------------------------------------------ dict / YAML
     def to_dict(self) -> dict[str, Any]:

@@ -13,5 +13,6 @@ GROUPS = {
     'model': 'mesh_mcl_ros.bench.model',
     'train': 'mesh_mcl_ros.bench.train',
     'filter': 'mesh_mcl_ros.bench.filter',
+    'locate': 'mesh_mcl_ros.bench.locate',
     'node': 'mesh_mcl_ros.ros.bench_node',
 }

@@ -44,6 +44,15 @@ from mesh_mcl_ros.mesh.walls import direction_histogram, NUM_BINS
 #: running maximum, degrees, and the share of the highest lobe below which a lobe is noise.
 EQUALIZE_WINDOW_DEG = 10.0
 EQUALIZE_FLOOR = 0.05
+#: Percentile of the mesh histogram's bins taken as its background level and subtracted
+#: before equalising (:func:`equalize`): a scanned mesh (Poisson surface of a real scan,
+#: furniture) has vertical faces in every direction, 7-8 % of the highest lobe in the PCL
+#: room scan's mesh, and without the subtraction every background bin was scaled to the
+#: height of a wall lobe. The 25th percentile assumes only that a quarter of the directions
+#: hold no wall lobe; in the procedural worlds and the two KIT IFC models it is below
+#: 3e-4 of the highest bin (20 scans each: the same candidates in the four worlds, moved by
+#: less than 0.001 degrees in the FZK-Haus).
+EQUALIZE_BACKGROUND_PERCENTILE = 25.0
 #: Autocorrelation peaks counted by :func:`auto_candidate_count`: above this share of the
 #: highest (two wall directions of four, e.g. a wing at 30 degrees, give exactly 0.5).
 AUTO_PEAK_RATIO = 0.35
@@ -91,12 +100,16 @@ def scan_wall_histogram(points: np.ndarray) -> tuple[np.ndarray, int]:
 def equalize(mesh_hist: np.ndarray, window_deg: float = EQUALIZE_WINDOW_DEG,
              floor: float = EQUALIZE_FLOOR) -> np.ndarray:
     """Every lobe of a wall histogram scaled to height 1 (divided by the running maximum
-    over +-``window_deg``); lobes lower than ``floor`` x the highest are dropped as noise."""
+    over +-``window_deg``); lobes lower than ``floor`` x the highest are dropped as noise.
+    The background level (:data:`EQUALIZE_BACKGROUND_PERCENTILE`) is subtracted first."""
     from scipy.ndimage import maximum_filter1d
 
     h = np.asarray(mesh_hist, dtype=np.float64)
     if not np.any(h > 0):
         return h
+    h = np.clip(h - np.percentile(h, EQUALIZE_BACKGROUND_PERCENTILE), 0.0, None)
+    if not np.any(h > 0):       # flat: no direction stands out
+        return np.zeros_like(h)
     size = 2 * int(round(window_deg * NUM_BINS / 180.0)) + 1
     local = maximum_filter1d(h, size=size, mode='wrap')
     out = np.where(local >= floor * h.max(), h / np.maximum(local, 1e-300), 0.0)
