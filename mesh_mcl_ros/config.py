@@ -720,16 +720,16 @@ class LocateConfig:
     keep: int = 256
     chunk: int = 16384
     #: Distinct hypotheses reported: farther than ``distinct_m`` or ``distinct_deg`` from every
-    #: better one; the best ``top`` of them are registered (``refine.*``) and ranked by the
-    #: registration (accepted first, then inlier fraction).
+    #: better one; the best ``top`` of them are registered (``refine.*``) and ranked: accepted
+    #: registrations first, then by the beam score at the registered pose.
     distinct_m: float = 1.0
     distinct_deg: float = 20.0
     top: int = 5
-    #: The answer is called ambiguous when the second hypothesis is registered too and scores
-    #: within this of the best (fine beam score: ``filter.map_weight`` x log-likelihood; 1.0
-    #: is ~20 nats over 512 beams). Identical storeys tie exactly; in the stairwell world a
-    #: scan on the top storey scored 4.6 there and 4.6 on the ground floor.
-    ambiguous_margin: float = 1.0
+    #: The answer is called ambiguous when the two best registered hypotheses score within
+    #: this of each other (scores: the log-likelihood of ``fine_beams`` beams, nats, without
+    #: ``filter.map_weight``). Identical storeys tie exactly; in the stairwell world a scan on
+    #: the top storey scored 93 there and 88 on the ground floor.
+    ambiguous_margin: float = 20.0
 
 
 @dataclass

@@ -19,17 +19,19 @@ scan alone. :func:`locate` searches the whole building with the same pieces the 
    the mesh (``refine.registration``, ICP) and ranked: accepted registrations first, then by
    the fine beam score at the registered pose.
 
-The result lists every distinct hypothesis and says when the second scores within
-``locate.ambiguous_margin`` of the best, so a self-similar building shows its ambiguity (two
-storeys with nearly the same score) instead of a confident wrong answer.
+The result lists every distinct hypothesis and says when the two best registered ones score
+within ``locate.ambiguous_margin`` of each other (only registered hypotheses count), so a
+self-similar building shows its ambiguity (two storeys with nearly the same score) instead
+of a confident wrong answer.
 
 The scan is levelled first (:func:`level`: roll and pitch from its floor and ceiling
 normals). Measured (``mesh-mcl bench --only locate``, 2 cores): simulated scans found within
-0.25 m / 2 degrees without a model in 10 of 10 apartment scans (6.5 s each) and 3 of 3 in the
-hall, stairwell and site (4.8 / 11.1 / 42.5 s), round the shipped model's MoG 7 of 10 (0.25
-s); on real data (the PCL room scans of ``../shared/data``, ``test_locate.py``) a mesh
-reconstructed from one scan (``mesh.reconstruct``), the other scan located in it without a
-model or any initial pose: 5 mm and 0.17 degrees from the relative pose two independent
+0.25 m / 2 degrees, registered, without a model in 10 of 10 apartment scans (6.9 s each), 6
+of 10 scanned in its light as-built variant, 3 of 3 in the hall, stairwell and site (5.5 /
+12.6 / 42.5 s), round the shipped model's MoG 7 of 10 (0.36 s); on real data (the PCL room
+scans of ``../shared/data``, ``test_locate.py``) a mesh reconstructed from one scan
+(``mesh.reconstruct``), the other scan located in it without a model or any initial pose:
+6 mm and 0.19 degrees from the relative pose two independent
 Open3D registrations agree on.
 """
 
@@ -49,7 +51,7 @@ from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.lidar.preprocess import preprocess
 from mesh_mcl_ros.mesh.floors import extract_floors
 from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
-from mesh_mcl_ros.model.heading import heading_candidates, scan_normals, uniform_headings
+from mesh_mcl_ros.model.heading import heading_candidates, scan_normals, scan_wall_histogram
 from mesh_mcl_ros.refine.registration import register, Registration
 
 #: Floor points closer in height than this share a grid cell (metres): one cell per storey.
@@ -58,12 +60,16 @@ CELL_HEIGHT_M = 0.5
 #: ceiling; fewer than ``LEVEL_MIN_NORMALS`` of them leave the scan as it is.
 LEVEL_MAX_TILT_DEG = 20.0
 LEVEL_MIN_NORMALS = 30
+#: Re-averaging passes of :func:`level` over the normals within this angle of the estimate.
+LEVEL_PASSES = 2
+LEVEL_GATE_DEG = 3.0
 
 
 @dataclass
 class Hypothesis:
     """One distinct answer: ``pose`` ``(7,)`` sensor pose (map frame; the registered pose
-    when the registration was accepted), ``score`` the fine beam log-likelihood there,
+    when the registration was accepted), ``score`` the log-likelihood (nats) of the
+    ``locate.fine_beams`` beams there under the beam model of ``filter.map_*`` (untempered),
     ``registration`` (None when not registered)."""
 
     pose: np.ndarray
@@ -94,7 +100,8 @@ class LocateResult:
 
     hypotheses: list[Hypothesis]
     yaws: np.ndarray
-    heading_fallback: bool
+    #: ``walls`` or why evenly spaced yaws were used (:func:`search_yaws`)
+    heading_source: str
     candidates: int
     source: str
     seconds: float
@@ -107,11 +114,17 @@ class LocateResult:
     def best(self) -> Hypothesis:
         return self.hypotheses[0]
 
+    @property
+    def heading_fallback(self) -> bool:
+        """The headings are evenly spaced, not found from the scan's walls."""
+        return self.heading_source != 'walls'
+
     def to_dict(self) -> dict:
         return {
             'source': self.source,
             'candidates': int(self.candidates),
             'headings_deg': [float(v) for v in np.degrees(self.yaws)],
+            'heading_source': self.heading_source,
             'heading_fallback': bool(self.heading_fallback),
             'ambiguous': bool(self.ambiguous),
             'beta': None if self.beta is None else float(self.beta),
@@ -142,45 +155,64 @@ def floor_cells(mesh_map, cfg: Config) -> np.ndarray:
     storey (the first floor point of each)."""
     floors = extract_floors(mesh_map, cfg.floors)
     if len(floors) == 0:
-        raise InputError('the mesh has no standable floor (floors.*): nothing to search; '
-                         'pass --model to search round its hypotheses instead')
+        raise InputError('the mesh has no standable floor (floors.*): nothing to search; for a '
+                         'mesh of solids whose faces point outward set '
+                         'floors.check_normals=false, or pass --model to search round its '
+                         'hypotheses')
     key = np.column_stack([np.floor(floors[:, :2] / cfg.locate.grid_m),
                            np.round(floors[:, 2] / CELL_HEIGHT_M)]).astype(np.int64)
     _, first = np.unique(key, axis=0, return_index=True)
     return floors[np.sort(first)]
 
 
-def search_yaws(points: np.ndarray, mesh_map, cfg: Config) -> tuple[np.ndarray, bool]:
-    """Candidate sensor yaws of the prepared scan and whether the heading search fell back
-    to ``locate.uniform_yaws`` evenly spaced ones."""
+def search_yaws(points: np.ndarray, mesh_map, cfg: Config) -> tuple[np.ndarray, str]:
+    """Candidate sensor yaws of the (levelled) prepared scan and where they come from:
+    ``walls`` (the heading search), or ``uniform: heading.mode``, ``uniform: no walls in the
+    mesh``, ``uniform: too few walls in the scan`` (``locate.uniform_yaws`` evenly spaced
+    yaws)."""
     hist = mesh_wall_histogram(mesh_map.vertices, mesh_map.faces)
     search = copy.copy(cfg.heading)
     search.num_uniform = cfg.locate.uniform_yaws
     search.normal_points = cfg.locate.heading_points
-    if search.mode == 'off':
+    if search.mode == 'off':            # a model without the search still needs headings
         search.mode = 'walls'
     yaws = heading_candidates(points, hist, search)
-    uniform = uniform_headings(cfg.locate.uniform_yaws)
-    fallback = len(yaws) == len(uniform) and np.allclose(np.sort(yaws), np.sort(uniform))
-    return yaws, bool(fallback)
+    if search.mode == 'uniform':
+        return yaws, 'uniform: heading.mode'
+    if not np.any(hist > 0):
+        return yaws, 'uniform: no walls in the mesh'
+    pts = points if search.normal_points <= 0 else points[:search.normal_points]
+    if scan_wall_histogram(pts)[1] < search.min_wall_points:
+        return yaws, 'uniform: too few walls in the scan'
+    return yaws, 'walls'
 
 
 def level(points: np.ndarray) -> Rotation:
     """The sensor's roll and pitch from the scan itself: the rotation taking the mean normal
     of its floor and ceiling patches (the planar neighbourhoods of
     :func:`~mesh_mcl_ros.model.heading.scan_normals` within :data:`LEVEL_MAX_TILT_DEG` of the
-    sensor's z axis, weighted by squared range) onto +z. Identity when fewer than
+    sensor's z axis) onto +z, re-averaged :data:`LEVEL_PASSES` times over the normals within
+    :data:`LEVEL_GATE_DEG` of the last estimate (sloped and noisy patches left out: median
+    error 0.1 degrees, at most 0.4, on 8 scans each in an L-shaped room, the apartment and
+    the hall, against 0.2-0.3 and 1.2 for the plain mean). Identity when fewer than
     :data:`LEVEL_MIN_NORMALS` such patches exist. Candidate orientations are
     ``Rz(yaw) * level``: a tilt of 3 degrees, as the training poses have, moves a beam 1 m at
-    20 m, which ranks the right cell below wrong ones when the candidates are level."""
-    normals, w = scan_normals(np.asarray(points, dtype=np.float64))
+    20 m, which ranked the right cell of a hall scan below wrong ones when the candidates
+    were level."""
+    normals, _ = scan_normals(np.asarray(points, dtype=np.float64))
     up = np.abs(normals[:, 2]) > np.cos(np.radians(LEVEL_MAX_TILT_DEG)) if len(normals) \
         else np.zeros(0, bool)
     if up.sum() < LEVEL_MIN_NORMALS:
         return Rotation.identity()
     n = normals[up] * np.sign(normals[up, 2])[:, None]
-    u = (n * w[up, None]).sum(axis=0)
+    u = n.mean(axis=0)
     u /= np.linalg.norm(u)
+    for _ in range(LEVEL_PASSES):
+        near = n @ u > np.cos(np.radians(LEVEL_GATE_DEG))
+        if near.sum() < LEVEL_MIN_NORMALS:
+            break
+        u = n[near].mean(axis=0)
+        u /= np.linalg.norm(u)
     return Rotation.align_vectors([[0.0, 0.0, 1.0]], [u])[0]
 
 
@@ -232,6 +264,7 @@ def _beams(points: np.ndarray, mesh_map, cfg: Config, n: int, seed: int
            ) -> tuple[BeamLikelihood, np.ndarray, np.ndarray]:
     fc = copy.copy(cfg.filter)
     fc.map_beams = n
+    fc.map_weight = 1.0         # scores in nats, whatever the filter's tempering
     beam = BeamLikelihood(mesh_map, fc, np.random.default_rng(seed))
     dirs, ranges = beam.beams(points)
     return beam, dirs, ranges
@@ -307,8 +340,10 @@ def locate(points: np.ndarray, mesh_map, cfg: Config, model=None, seed: int = 0,
     rng = np.random.default_rng(seed)
     prepared = preprocess(np.asarray(points), cfg.preprocess, rng).astype(np.float64)
     t0 = time.perf_counter()
-    yaws, fallback = search_yaws(prepared, mesh_map, cfg)
     tilt = level(prepared)
+    yaws, heading_source = search_yaws(tilt.apply(prepared), mesh_map, cfg)
+    if len(yaws) == 0:
+        raise InputError('the heading search gave no candidate yaw (heading.*)')
     timings['headings'] = time.perf_counter() - t0
     coarse, dirs, ranges = _beams(prepared, mesh_map, cfg, c.coarse_beams, seed + 1)
     beta = None
@@ -322,7 +357,10 @@ def locate(points: np.ndarray, mesh_map, cfg: Config, model=None, seed: int = 0,
                            c.keep, c.chunk, progress)
         source = 'map'
     else:
-        mog = model.predict(np.asarray(points, dtype=np.float32))
+        # the model scores locate's headings (all prepared points read for walls) where it
+        # searches headings itself
+        mog = model.predict(np.asarray(points, dtype=np.float32),
+                            yaws=None if model.heading_mode == 'off' else yaws)
         beta = float(mog.beta)
         timings['model'] = time.perf_counter() - t0
         poses = model_candidates(mog, cfg, yaws, tilt)
@@ -333,6 +371,8 @@ def locate(points: np.ndarray, mesh_map, cfg: Config, model=None, seed: int = 0,
         best = poses[_top(scores, c.keep)]
         source = 'model'
     timings['coarse'] = time.perf_counter() - t0
+    if len(best) == 0:
+        raise InputError('no candidate pose to score (no floor cell, no MoG component)')
     t0 = time.perf_counter()
     fine, fdirs, franges = _beams(prepared, mesh_map, cfg, c.fine_beams, seed + 2)
     fine_scores = fine.score(best, fdirs, franges)[0]
@@ -350,13 +390,10 @@ def locate(points: np.ndarray, mesh_map, cfg: Config, model=None, seed: int = 0,
         hyps.append(Hypothesis(pose, score, reg))
     hyps.sort(key=lambda h: (not h.accepted, -h.score))
     # two candidates the registration moved onto the same pose are one answer
-    keep = distinct(np.stack([h.pose for h in hyps]), c.distinct_m, c.distinct_deg, len(hyps)) \
-        if hyps else []
+    keep = distinct(np.stack([h.pose for h in hyps]), c.distinct_m, c.distinct_deg, len(hyps))
     hyps = [hyps[i] for i in keep]
     timings['registration'] = time.perf_counter() - t0
-    if not hyps:
-        raise InputError('no candidate pose to score (empty search)')
-    ambiguous = len(hyps) > 1 and hyps[1].accepted \
-        and hyps[0].score - hyps[1].score < c.ambiguous_margin
-    return LocateResult(hyps, np.asarray(yaws), fallback, n_candidates, source,
+    accepted = [h for h in hyps if h.accepted]
+    ambiguous = len(accepted) > 1 and accepted[0].score - accepted[1].score < c.ambiguous_margin
+    return LocateResult(hyps, np.asarray(yaws), heading_source, n_candidates, source,
                         time.perf_counter() - t_start, beta, timings, bool(ambiguous))

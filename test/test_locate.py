@@ -10,13 +10,13 @@ import pytest
 import trimesh
 
 from mesh_mcl_ros import geometry
-from mesh_mcl_ros.bench.locate import pcl_reference_pose
+from mesh_mcl_ros.bench.locate import pcl_reference_pose, pose_error
 from mesh_mcl_ros.cli import main
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.demo import ASSETS_DIR
-from mesh_mcl_ros.errors import ConfigError, InputError
+from mesh_mcl_ros.errors import ConfigError, InputError, NoFloorError
 from mesh_mcl_ros.lidar.scan_files import read_scan
-from mesh_mcl_ros.locate import distinct, locate
+from mesh_mcl_ros.locate import locate
 from mesh_mcl_ros.mesh.reconstruct import mesh_from_scan
 from mesh_mcl_ros.mesh.scene import MeshMap
 from mesh_mcl_ros.model.heading import correlate, equalize
@@ -69,10 +69,7 @@ def test_locate_without_a_model_finds_a_scan_in_the_apartment(apartment):
     err_m, err_deg = _errors(result.best.pose, position, yaw)
     assert result.best.accepted
     assert err_m < 0.05 and err_deg < 0.5
-    # the hypotheses are distinct and the best leads
-    poses = np.stack([h.pose for h in result.hypotheses])
-    assert len(distinct(poses, 1.0, 20.0, len(poses))) == len(poses)
-    assert all(result.best.score >= h.score for h in result.hypotheses if h.accepted)
+    assert result.heading_source == 'walls' and not result.ambiguous
 
 
 def test_locate_with_the_shipped_model_searches_round_its_mog(apartment):
@@ -99,9 +96,48 @@ def test_locate_in_an_l_room_and_its_config_errors():
     result = locate(points, mesh_map, cfg)
     err_m, err_deg = _errors(result.best.pose, position, yaw)
     assert err_m < 0.05 and err_deg < 0.5
+    # evenly spaced yaws when asked for: found all the same (10 degrees apart, ICP closes it)
+    cfg.heading.mode = 'uniform'
+    uniform = locate(points, mesh_map, cfg)
+    assert uniform.heading_source == 'uniform: heading.mode' and len(uniform.yaws) == 36
+    assert _errors(uniform.best.pose, position, yaw)[0] < 0.05
     cfg.locate.grid_m = 0.0
     with pytest.raises(ConfigError, match='grid_m'):
         locate(points, mesh_map, cfg)
+    with pytest.raises(NoFloorError, match='check_normals'):
+        locate(points, mesh_map, Config())        # outward faces: no standable floor
+    cfg.locate.grid_m = 0.25
+    with pytest.raises(InputError):
+        locate(np.full((100, 3), 50.0), mesh_map, cfg)      # nothing within 20 m
+
+
+def test_a_tilted_scan_is_levelled_and_located():
+    """Roll 4 degrees and pitch -5: :func:`level` recovers them from the floor and ceiling,
+    and the located pose carries them (a level search ranks the right cell low in large
+    rooms)."""
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+    from mesh_mcl_ros.lidar.preprocess import preprocess
+    from mesh_mcl_ros.locate import level, orientations
+    mesh_map = MeshMap(l_room().vertices, l_room().faces)
+    cfg = Config()
+    cfg.floors.check_normals = False
+    yaw, roll, pitch = np.radians(25.0), np.radians(4.0), np.radians(-5.0)
+    truth = geometry.make_pose([1.0, -1.5, 1.1], geometry.quat_from_yaw(
+        np.array([yaw]), np.array([roll]), np.array([pitch]))[0])
+    sim = LidarSimulator(mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    rng = np.random.default_rng(4)
+    points = sim.scan_batch(truth[None], rng, cfg.preprocess)[0]
+    tilt = level(preprocess(points, cfg.preprocess, np.random.default_rng(0)))
+    # the world's vertical, seen in the sensor frame, is turned onto +z
+    up_in_sensor = geometry.rotation(truth).inv().apply([0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(np.clip(tilt.apply(up_in_sensor)[2], -1, 1))) < 0.5
+    # the candidate at the true yaw is the true orientation (Rz(yaw) after the tilt; the
+    # other order is 2.8 degrees off here)
+    quat = orientations(np.array([yaw]), tilt)[0]
+    assert np.degrees(geometry.angle_between(quat, truth[3:])) < 1.0
+    result = locate(points, mesh_map, cfg)
+    err_m, err_deg = pose_error(result.best.pose, truth)
+    assert result.best.accepted and err_m < 0.05 and err_deg < 0.5
 
 
 def test_read_scan_formats_and_errors(tmp_path):
@@ -176,7 +212,7 @@ def test_real_room_scan_is_located_in_the_mesh_of_the_other_scan(shared_data):
     result = locate(scan2, mesh_map, Config(), seed=0)
     # the heading search reads the real walls: a Manhattan room gives 4 candidates, one
     # within 1 degree of the truth
-    assert not result.heading_fallback and len(result.yaws) == 4
+    assert result.heading_source == 'walls' and len(result.yaws) == 4
     ref_yaw = float(geometry.yaw_of(ref[3:]))
     gaps = np.abs(np.angle(np.exp(1j * (result.yaws - ref_yaw))))
     assert np.degrees(gaps.min()) < 1.0
@@ -184,7 +220,7 @@ def test_real_room_scan_is_located_in_the_mesh_of_the_other_scan(shared_data):
     err_deg = np.degrees(geometry.angle_between(result.best.pose[3:], ref[3:]))
     assert result.best.accepted and err < 0.05 and err_deg < 0.5
     # and it is not a near tie: the second hypothesis scores clearly lower
-    assert result.best.score - result.hypotheses[1].score > 3.0 and not result.ambiguous
+    assert result.best.score - result.hypotheses[1].score > 60.0 and not result.ambiguous
 
 
 def test_identical_storeys_are_reported_as_ambiguous():

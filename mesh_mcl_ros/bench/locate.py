@@ -6,6 +6,9 @@
   side; ``locate_*_candidates`` the poses scored, ``locate_*_error_m_p50`` the median
   position error of the best hypothesis and ``locate_*_success`` the share within
   :data:`SUCCESS_M` and :data:`SUCCESS_DEG` (registration accepted).
+* ``locate_asbuilt_success`` / ``locate_asbuilt_error_m_p50`` (full run only): without a
+  model, :data:`ASBUILT_SCANS` scans simulated in the light as-built apartment (clutter, a
+  removed partition, closed doors: ``worlds.as_built``, seed 1) located in the map.
 * ``locate_map_success_<world>`` / ``locate_map_s_p50_<world>`` (full run only): the same
   without a model on :data:`WORLD_SCANS` scans in each of :data:`WORLDS` (the site: ~40 s a
   scan on 2 cores).
@@ -32,6 +35,8 @@ PCL_ROOM_SCANS = SHARED_DATA / 'scans' / 'pcl_room_scans'
 #: Worlds of the full run's map-only search, and scans in each.
 WORLDS = ('hall', 'stairwell', 'site')
 WORLD_SCANS = 3
+#: Scans of the as-built run.
+ASBUILT_SCANS = 10
 #: A hypothesis within this of the truth counts as found.
 SUCCESS_M = 0.25
 SUCCESS_DEG = 2.0
@@ -70,17 +75,35 @@ def pose_error(pose: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
             float(np.degrees(geometry.angle_between(pose[3:], ref[3:]))))
 
 
-def _scans(world: str, n: int, cfg: Config):
-    """The building of ``world`` and ``n`` scans simulated at sampled poses (seed 0)."""
+def _scans(world: str, n: int, cfg: Config, level: str = 'none'):
+    """The building of ``world`` and ``n`` scans simulated at poses sampled in its as-built
+    variant ``level`` (seed 0; ``none``: the map itself)."""
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
     from mesh_mcl_ros.mesh import Building
-    from mesh_mcl_ros.worlds import load_building_mesh
+    from mesh_mcl_ros.worlds import as_built, load_building_mesh
 
-    building = Building.from_mesh(load_building_mesh(world), cfg)
-    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor), cfg.noise)
+    mesh = load_building_mesh(world)
+    building = Building.from_mesh(mesh, cfg)
+    seen = building if level == 'none' else Building.from_mesh(as_built(mesh, level, 1), cfg)
+    sim = LidarSimulator(seen.mesh_map, get_pattern(cfg.sensor), cfg.noise)
     rng = np.random.default_rng(0)
-    poses = building.sampler.sample(n, rng)
+    poses = seen.sampler.sample(n, rng)
     return building, poses, sim.scan_batch(poses, rng, cfg.preprocess)
+
+
+def _asbuilt() -> dict:
+    from mesh_mcl_ros.locate import locate
+
+    cfg = Config()
+    building, poses, scans = _scans('apartment', ASBUILT_SCANS, cfg, 'light')
+    errors, hits = [], []
+    for i, (pose, scan) in enumerate(zip(poses, scans)):
+        result = locate(scan, building.mesh_map, cfg, seed=i)
+        err_m, err_deg = pose_error(result.best.pose, pose)
+        errors.append(err_m)
+        hits.append(err_m < SUCCESS_M and err_deg < SUCCESS_DEG and result.best.accepted)
+    return {'locate_asbuilt_success': float(np.mean(hits)),
+            'locate_asbuilt_error_m_p50': statistics.median(errors)}
 
 
 def _worlds() -> dict:
@@ -96,7 +119,7 @@ def _worlds() -> dict:
             result = locate(scan, building.mesh_map, cfg, seed=i)
             times.append(time.perf_counter() - t0)
             err_m, err_deg = pose_error(result.best.pose, pose)
-            hits.append(err_m < SUCCESS_M and err_deg < SUCCESS_DEG)
+            hits.append(err_m < SUCCESS_M and err_deg < SUCCESS_DEG and result.best.accepted)
         out[f'locate_map_success_{world}'] = float(np.mean(hits))
         out[f'locate_map_s_p50_{world}'] = statistics.median(times)
     return out
@@ -124,7 +147,7 @@ def _simulated(n: int) -> dict:
             times.append(time.perf_counter() - t0)
             err_m, err_deg = pose_error(result.best.pose, pose)
             errors.append(err_m)
-            hits.append(err_m < SUCCESS_M and err_deg < SUCCESS_DEG)
+            hits.append(err_m < SUCCESS_M and err_deg < SUCCESS_DEG and result.best.accepted)
             cands.append(result.candidates)
         out[f'locate_{name}_s_p50'] = statistics.median(times)
         out[f'locate_{name}_candidates'] = int(statistics.median(cands))
@@ -162,6 +185,7 @@ def _real() -> dict:
 def run(quick: bool) -> dict:
     out = _simulated(3 if quick else 10)
     if not quick:
+        out.update(_asbuilt())
         out.update(_worlds())
     if (PCL_ROOM_SCANS / 'room_scan1.pcd').is_file():
         out.update(_real())

@@ -4,9 +4,9 @@ was this scan taken? One scan, no initial pose (``mesh_mcl_ros.locate``).
 Prints the distinct hypotheses, best first (sensor pose in the map frame, beam score, whether
 the registration against the mesh was accepted), and with ``--out`` writes ``locate.json`` and
 ``locate.png`` (the storey's floor plan, the scan drawn at the best pose, the hypotheses as
-numbered arrows). The scan file is one sweep in the sensor frame (PCD, PLY, XYZ, PTS or an
-``(N, 3)`` ``.npy``); without ``--model`` the whole standable floor is searched with the map
-alone, with it the search covers the model's MoG components.
+numbered arrows). The scan file is one sweep in the sensor frame (PCD, PLY, XYZ, XYZN, XYZRGB,
+PTS or an ``(N, 3)`` ``.npy``); without ``--model`` the whole standable floor is searched with
+the map alone, with it the search covers the model's MoG components.
 """
 
 from __future__ import annotations
@@ -37,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--mesh', required=True, metavar='FILE_OR_WORLD',
                    help='the map: a mesh / IFC file or a benchmark world name')
     p.add_argument('--scan', required=True,
-                   help='one scan, sensor frame, metres: .pcd .ply .xyz .pts .npy')
+                   help='one scan, sensor frame, metres: .pcd .ply .xyz .xyzn .xyzrgb .pts '
+                        '.npy')
     p.add_argument('--model', help='an exported model (.pt) whose MoG proposes the candidates '
                                    '(default: search the whole standable floor)')
     p.add_argument('--out', help='folder for locate.json and locate.png')
@@ -86,22 +87,22 @@ def run(args: argparse.Namespace) -> int:
 
 def format_report(report: dict) -> str:
     """The human-readable table of ``run``."""
+    headings = report['heading_source'] if report['heading_fallback'] else \
+        ', '.join(f'{v:.1f}' for v in report['headings_deg']) + ' deg'
     lines = [f"{report['candidates']:,} candidate poses ({report['source']}), headings "
-             + ('uniform (too few walls in the scan)' if report['heading_fallback'] else
-                ', '.join(f'{v:.1f}' for v in report['headings_deg']) + ' deg')
-             + f", {report['seconds']:.1f} s"]
+             f"{headings}, {report['seconds']:.1f} s"]
     if report.get('beta') is not None:
         lines.append(f"model confidence beta {report['beta']:.2f}")
-    lines.append(' #        x        y        z   yaw[deg]    score  registered')
+    lines.append(' #        x        y        z   yaw[deg]  score[nats]  registered')
     for i, h in enumerate(report['hypotheses']):
         reg = 'yes' if h['registered'] else f"no ({h['registration_reason']})"
         lines.append(f"{i:2d} {h['x']:8.3f} {h['y']:8.3f} {h['z']:8.3f} {h['yaw_deg']:10.2f} "
-                     f"{h['score']:8.2f}  {reg}")
-    hyps = report['hypotheses']
-    if len(hyps) > 1:
-        margin = hyps[0]['score'] - hyps[1]['score']
-        lines.append(f'score margin to the second hypothesis: {margin:.2f} (log-likelihood '
-                     'x filter.map_weight)')
+                     f"{h['score']:12.1f}  {reg}")
+    registered = [h for h in report['hypotheses'] if h['registered']]
+    if len(registered) > 1:
+        margin = registered[0]['score'] - registered[1]['score']
+        lines.append(f'score margin between the two best registered hypotheses: {margin:.1f} '
+                     'nats')
     if report['ambiguous']:
         lines.append('AMBIGUOUS: the second hypothesis fits nearly as well as the best '
                      '(locate.ambiguous_margin); this scan alone cannot tell them apart')
