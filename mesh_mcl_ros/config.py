@@ -714,17 +714,20 @@ class LocateConfig:
     heading_points: int = 0
     #: Two passes of the beam model: every candidate with ``coarse_beams`` beams, the best
     #: ``keep`` again with ``fine_beams``; candidates scored ``chunk`` at a time (memory:
-    #: chunk x beams ray casts).
+    #: chunk x beams ray casts). A grid cell is up to 0.18 m and 0.05 m off the true pose and
+    #: scores below it, so many are kept: with 256 kept and 5 registered, one of 10 as-built
+    #: apartment scans lost its true cell to a wrong place that ICP could not lift (7 of 10
+    #: found with 1024 and 10, 6 with 256 and 5).
     coarse_beams: int = 64
     fine_beams: int = 512
-    keep: int = 256
+    keep: int = 1024
     chunk: int = 16384
     #: Distinct hypotheses reported: farther than ``distinct_m`` or ``distinct_deg`` from every
     #: better one; the best ``top`` of them are registered (``refine.*``) and ranked: accepted
     #: registrations first, then by the beam score at the registered pose.
     distinct_m: float = 1.0
     distinct_deg: float = 20.0
-    top: int = 5
+    top: int = 10
     #: The answer is called ambiguous when the two best registered hypotheses score within
     #: this of each other (scores: the log-likelihood of ``fine_beams`` beams, nats, without
     #: ``filter.map_weight``). Identical storeys tie exactly; in the stairwell world a scan on
