@@ -733,6 +733,20 @@ class LocateConfig:
     #: ``filter.map_weight``). Identical storeys tie exactly; in the stairwell world a scan on
     #: the top storey scored 93 there and 88 on the ground floor.
     ambiguous_margin: float = 20.0
+    #: The localizer (node, ``localize-bag``) starts every global (re-)initialisation from
+    #: the search of its first scan instead of particles spread over the whole building:
+    #: ``off``; ``map`` (every floor cell, no model: seconds to a minute a search, see
+    #: README "Locating one scan"); ``model`` (round the model's MoG: a fraction of a
+    #: second, misses where the MoG does); ``auto``: ``map`` without a model, ``off`` with
+    #: one. The particles are drawn round the hypotheses (``locate.seed_poses``,
+    #: ``filter.init_sigma_*``). Without a ``node.model_file`` the localizer runs without a
+    #: trained model: seeded by the search, weighed by the map likelihood alone
+    #: (``filter.map_likelihood`` must be on).
+    seed_filter: str = 'auto'
+    #: Search again (and reseed) after this many updates in a row without a converged
+    #: estimate (0: only at (re-)initialisation). Without a model nothing else brings a
+    #: lost filter back.
+    seed_retry_updates: int = 30
 
 
 @dataclass

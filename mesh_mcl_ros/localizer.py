@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import logging
 import threading
 import time
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -45,6 +45,11 @@ from mesh_mcl_ros.model.mog import MoG
 
 #: Quaternions whose norm is further than this from 1 are refused as extrinsics.
 QUAT_NORM_TOL = 1e-3
+#: ``locate.seed_filter`` values: ``map`` without a model and ``off`` with one, no search,
+#: the whole floor of the mesh, round the MoG.
+SEED_MODES = ('auto', 'off', 'map', 'model')
+#: ``locator(points) -> (poses (H, 7), weights (H,))``: sensor-pose hypotheses, map frame.
+Locator = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass
@@ -65,6 +70,8 @@ class Counters:
     deskew_skipped: int = 0     #: clouds with point times the odometry did not cover
     refine_rejected: int = 0    #: registrations rejected by the acceptance checks
     storey_moves: int = 0       #: the storey test moved the cloud (filter.storey_test)
+    seeds: int = 0              #: filter seeded by the single-scan search (locate.seed_filter)
+    seed_failures: int = 0      #: searches that gave nothing (the filter kept its particles)
 
     @property
     def dropped(self) -> int:
@@ -80,8 +87,9 @@ class Update:
         estimate: the filter's estimate of the LiDAR pose in the map frame.
         pose: ``(7,)`` base pose in the map frame (extrinsic applied).
         covariance: ``(6, 6)`` of ``pose`` (x, y, z, rotation about fixed x, y, z), m / rad.
-        mog: the observation model's output for this cloud.
-        beta: the MoG's confidence gate.
+        mog: the observation model's output for this cloud (None without a model:
+            ``locate.seed_filter`` ``map`` with no ``node.model_file``).
+        beta: the MoG's confidence gate (NaN without a model).
         n_clusters: DBSCAN clusters of the particle set.
         converged: the filter's convergence flag.
         n_eff: effective sample size ``1 / sum(w^2)`` of the weights before resampling.
@@ -97,7 +105,7 @@ class Update:
     estimate: Estimate
     pose: np.ndarray
     covariance: np.ndarray
-    mog: MoG
+    mog: Optional[MoG]
     beta: float
     n_clusters: int
     converged: bool
@@ -219,6 +227,10 @@ def validate_config(cfg: Config) -> None:
         ('filter.map_storey_test_threshold', cfg.filter.map_storey_test_threshold > 0,
          'must be > 0 nat'),
         ('preprocess.num_points', cfg.preprocess.num_points >= 1, 'must be >= 1'),
+        ('locate.seed_filter', cfg.locate.seed_filter in SEED_MODES,
+         f'must be one of {", ".join(SEED_MODES)}'),
+        ('locate.seed_retry_updates', cfg.locate.seed_retry_updates >= 0,
+         'must be >= 0 (0: search only at (re-)initialisation)'),
     ]
     for name, ok, what in checks:
         if not ok:
@@ -252,17 +264,32 @@ class Localizer:
 
     Args:
         config: the resolved configuration (``node``, ``filter``, ``motion``, ``preprocess``).
-        source: observation model: ``predict(points (M, 3) float32, sensor frame) -> MoG``.
+        source: observation model: ``predict(points (M, 3) float32, sensor frame) -> MoG``;
+            None: no model (needs a ``locator`` and the map likelihood, ``mesh_map``).
         init_sampler: draws initial particles ``(n, rng) -> (n, 7)`` LiDAR poses, map frame.
         rng: the only random generator used (filter, preprocessing, initial poses).
         log: a logger with ``info`` / ``warning`` (a ``logging.Logger`` or an rclpy logger).
+        locator: None, or ``locator(points (M, 3) float32, sensor frame) -> (poses (H, 7),
+            weights (H,))`` LiDAR pose hypotheses in the map frame (the single-scan search,
+            ``locate.seed_filter``): the first cloud after every (re-)initialisation, and
+            after ``locate.seed_retry_updates`` updates in a row without a converged
+            estimate, seeds the filter from them (``ParticleFilter.seed``).
     """
 
-    def __init__(self, config: Config, source: ObservationSource, init_sampler: InitSampler,
-                 rng: np.random.Generator, log: Any = None, mesh_map: Any = None) -> None:
+    def __init__(self, config: Config, source: Optional[ObservationSource],
+                 init_sampler: InitSampler, rng: np.random.Generator, log: Any = None,
+                 mesh_map: Any = None, locator: Optional[Locator] = None) -> None:
         validate_config(config)
+        if source is None and (locator is None or mesh_map is None
+                               or not config.filter.map_likelihood):
+            raise ConfigError('without an observation model (node.model_file) the localizer '
+                              'needs the single-scan search (locate.seed_filter=map) and the '
+                              'map likelihood (filter.map_likelihood=true, node.mesh_file)')
         self.config = config
         self.source = source
+        self.locator = locator
+        self._seed_pending = locator is not None
+        self._unconverged = 0
         self.init_sampler = init_sampler
         self.rng = rng
         self.log = log if log is not None else logging.getLogger(__name__)
@@ -346,8 +373,10 @@ class Localizer:
             self.log.warning(f'cloud at {stamp:.3f} s skipped: {exc}')
             return None
         self._stamp = stamp
+        if self._seed_pending:
+            self._seed(stamp, points)
         t_model = time.perf_counter()
-        mog = self.source.predict(points)
+        mog = None if self.source is None else self.source.predict(points)
         model_ms = (time.perf_counter() - t_model) * 1e3
         test = self.filter.storey_test
         moves = test.moves if test is not None else 0
@@ -358,6 +387,10 @@ class Localizer:
                           f'z {estimate.position[2]:.2f} m (filter.map_storey_test_*)')
         self._last_stamp, self._last_odom, self._force_update = stamp, odom, False
         self.counters.updates += 1
+        self._unconverged = 0 if estimate.converged else self._unconverged + 1
+        retry = self.config.locate.seed_retry_updates
+        if self.locator is not None and retry > 0 and self._unconverged >= retry:
+            self._seed_pending = True
         sensor_pose = geometry.make_pose(estimate.position, estimate.quat)
         covariance = estimate.covariance
         refined, reason, refine_ms = self._refine(points, sensor_pose, estimate)
@@ -368,11 +401,33 @@ class Localizer:
             pose=geometry.compose(sensor_pose, geometry.inverse(self.extrinsic)),
             covariance=shift_covariance(sensor_pose, covariance,
                                         geometry.inverse(self.extrinsic)[:3]),
-            mog=mog, beta=float(mog.beta), n_clusters=int(estimate.n_clusters),
+            mog=mog, beta=float('nan') if mog is None else float(mog.beta),
+            n_clusters=int(estimate.n_clusters),
             converged=bool(estimate.converged), n_eff=n_eff, model_latency_ms=model_ms,
             process_latency_ms=(time.perf_counter() - t_start) * 1e3,
             counters=dataclasses.replace(self.counters), refined=refined is not None,
             refine_reason=reason, refine_ms=refine_ms, odom=np.array(odom, dtype=np.float64))
+
+    def _seed(self, stamp: float, points: np.ndarray) -> None:
+        """Seed the filter from the single-scan search of ``points`` (``locator``); this
+        update then weighs the seeded particles with the same scan, without a motion step
+        (they stand for this scan's time). A search that fails leaves the particles."""
+        self._seed_pending, self._unconverged = False, 0
+        t0 = time.perf_counter()
+        try:
+            poses, weights = self.locator(points)
+        except InputError as exc:
+            self.counters.seed_failures += 1
+            self.log.warning(f'single-scan search at {stamp:.3f} s failed: {exc}')
+            return
+        self.filter.seed(poses, weights)
+        self._last_odom = None
+        self.counters.seeds += 1
+        best = poses[int(np.argmax(weights))]
+        self.log.info(f'filter seeded at {stamp:.3f} s from {len(poses)} hypotheses of the '
+                      f'single-scan search ({time.perf_counter() - t0:.1f} s; best at '
+                      f'x {best[0]:.2f} y {best[1]:.2f} z {best[2]:.2f}, weight '
+                      f'{float(np.max(weights)):.2f})')
 
     def _refine(self, points: np.ndarray, sensor_pose: np.ndarray, estimate: Estimate):
         """Scan-to-mesh registration of a converged estimate (``refine``): (the accepted
@@ -444,8 +499,10 @@ class Localizer:
 
     # ------------------------------------------------------------------ requests
     def reinitialize(self) -> None:
-        """Global re-initialisation (nav2_amcl ``reinitialize_global_localization``)."""
+        """Global re-initialisation (nav2_amcl ``reinitialize_global_localization``); with a
+        ``locator`` the next cloud seeds the filter."""
         self.filter.initialize()
+        self._seed_pending = self.locator is not None
         self._last_stamp = self._last_odom = self._stamp = None
         self._force_update = True
 
@@ -580,19 +637,29 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
     pose sampler, as the training poses; its mesh for the map likelihood of
     ``filter.map_likelihood``) and ``node.model_file`` as the observation model,
     checked against the mesh fingerprint; ``config.preprocess`` then becomes the model's own
-    (the one it was trained with). ``rng`` defaults to ``default_rng(node.seed)``.
+    (the one it was trained with). ``rng`` defaults to ``default_rng(node.seed)``. With
+    ``locate.seed_filter`` (``map`` / ``model``) the building's mesh also gives the
+    single-scan search that seeds the filter (:func:`make_locator`); an empty
+    ``node.model_file`` (with ``auto`` or ``map``) runs without a model.
     """
+    validate_config(config)
     rng = rng if rng is not None else np.random.default_rng(config.node.seed)
-    if source is None or init_sampler is None:
+    seeding = config.locate.seed_filter
+    model_free = source is None and not config.node.model_file \
+        and seeding in ('auto', 'map')
+    if seeding == 'auto':
+        seeding = 'map' if model_free else 'off'
+    if source is None or init_sampler is None or seeding != 'off':
         building = building if building is not None else load_building(config)
     if init_sampler is None:
         init_sampler = building.sampler.sample
-    if source is None:
+    if source is None and not model_free:
         from mesh_mcl_ros.model import ObservationModel
 
         if not config.node.model_file:
             raise ConfigError('parameter node.model_file is empty; set it to an exported '
-                              'model file (mesh-mcl export)')
+                              'model file (mesh-mcl export), or run without a model with '
+                              'locate.seed_filter=auto or map')
         source = ObservationModel.load(config.node.model_file,
                                        mesh_fingerprint=building.mesh_map.fingerprints,
                                        mesh_map=(building.mesh_map if config.heading.verify
@@ -605,7 +672,36 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
             config.preprocess = dataclasses.replace(trained.preprocess)
     mesh_map = building.mesh_map if building is not None \
         and (config.filter.map_likelihood or config.refine.enabled) else None
-    return Localizer(config, source, init_sampler, rng, log=log, mesh_map=mesh_map)
+    locator = None if seeding == 'off' else make_locator(
+        config, building.mesh_map, source if seeding == 'model' else None, rng, seeding)
+    if model_free:
+        (log or logging.getLogger(__name__)).info(
+            'no node.model_file: localizing without a model (locate.seed_filter=map: the '
+            'single-scan search seeds the filter, the map likelihood weighs it)')
+    return Localizer(config, source, init_sampler, rng, log=log, mesh_map=mesh_map,
+                     locator=locator)
+
+
+def make_locator(config: Config, mesh_map: Any, model: Any = None,
+                 rng: np.random.Generator | None = None, mode: str = 'map') -> Locator:
+    """The ``locator`` of :class:`Localizer`: :func:`mesh_mcl_ros.locate.locate` of a scan in
+    ``mesh_map`` (round ``model``'s MoG when given, ``locate.seed_filter=model``; it must
+    be an ``ObservationModel``), its hypotheses as the filter's seed
+    (:func:`mesh_mcl_ros.locate.seed_poses`). Each search draws its seed from ``rng``.
+    ``mode``: ``map`` or ``model`` (``locate.seed_filter`` resolved)."""
+    from mesh_mcl_ros.locate import locate, seed_poses
+
+    if mode == 'model' and not hasattr(model, 'heading_mode'):
+        raise ConfigError('locate.seed_filter=model needs a trained model (node.model_file); '
+                          'use locate.seed_filter=map without one')
+    rng = rng if rng is not None else np.random.default_rng(config.node.seed)
+
+    def locator(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        result = locate(points, mesh_map, config, model=model,
+                        seed=int(rng.integers(2 ** 31)))
+        return seed_poses(result, config)
+
+    return locator
 
 
 @dataclass

@@ -26,9 +26,9 @@ of a confident wrong answer.
 
 The scan is levelled first (:func:`level`: roll and pitch from its floor and ceiling
 normals). Measured (``mesh-mcl bench --only locate``, 2 cores): simulated scans found within
-0.25 m / 2 degrees, registered, without a model in 10 of 10 apartment scans (6.9 s each), 6
-of 10 scanned in its light as-built variant, 3 of 3 in the hall, stairwell and site (5.5 /
-12.6 / 42.5 s), round the shipped model's MoG 7 of 10 (0.36 s); on real data (the PCL room
+0.25 m / 2 degrees, registered, without a model in 10 of 10 apartment scans (5.8 s each), 7
+of 10 scanned in its light as-built variant, 3 of 3 in the hall, stairwell and site (4.1 /
+9.0 / 33.8 s), round the shipped model's MoG 7 of 10 (0.29 s); on real data (the PCL room
 scans of ``../shared/data``, ``test_locate.py``) a mesh reconstructed from one scan
 (``mesh.reconstruct``), the other scan located in it without a model or any initial pose:
 6 mm and 0.19 degrees from the relative pose two independent
@@ -397,3 +397,19 @@ def locate(points: np.ndarray, mesh_map, cfg: Config, model=None, seed: int = 0,
     ambiguous = len(accepted) > 1 and accepted[0].score - accepted[1].score < c.ambiguous_margin
     return LocateResult(hyps, np.asarray(yaws), heading_source, n_candidates, source,
                         time.perf_counter() - t_start, beta, timings, bool(ambiguous))
+
+
+def seed_poses(result: LocateResult, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """The hypotheses of ``result`` as a particle filter's start
+    (:meth:`~mesh_mcl_ros.filter.ParticleFilter.seed`): ``(H, 7)`` sensor poses and ``(H,)``
+    weights summing to 1. Only the accepted registrations when there are any (else every
+    hypothesis); weights ``exp(filter.map_weight * (score - best score))``: the beam score
+    tempered as the filter tempers its own map term, so two storeys within a few nats share
+    the particles (an ambiguous answer stays a hedge) while a hypothesis 100 nats worse gets
+    0.7 % of them."""
+    hyps = [h for h in result.hypotheses if h.accepted] or list(result.hypotheses)
+    if not hyps:
+        raise InputError('no hypothesis to seed the filter from')
+    scores = np.array([h.score for h in hyps], float)
+    w = np.exp(cfg.filter.map_weight * (scores - scores.max()))
+    return np.stack([np.asarray(h.pose, float) for h in hyps]), w / w.sum()

@@ -168,3 +168,18 @@ def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
     why = summary['dropped']
     assert '5 without odometry' in why and '1600000000.000' in why and '100.000' in why
     assert 'no cloud updated the filter' in caplog.text
+
+
+def test_localize_bag_without_a_model_is_seeded_by_the_search(tmp_path, capsys):
+    """No ``--model``: the first cloud's single-scan search in the mesh seeds the filter
+    (``locate.seed_filter=auto``), the map likelihood alone weighs it."""
+    cfg = Config()
+    building = _hall_building(cfg)
+    _standing_bag(tmp_path / 'bag', building, cfg)
+    assert main(['localize-bag', str(tmp_path / 'bag'), '--mesh', 'hall', '--json',
+                 '--out', str(tmp_path / 'out'), '--set', 'filter.num_particles=300',
+                 'filter.dbscan_min_samples=20']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['updates'] == 2 and out['seeds'] == 1
+    assert out['metrics']['recall@0.5'] == 1.0 and out['metrics']['mean_error_m'] < 0.1
+    assert out['model_latency_ms_p50'] < 1.0                 # no model ran

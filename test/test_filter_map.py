@@ -12,7 +12,7 @@ import trimesh
 
 from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import Config, FilterConfig
-from mesh_mcl_ros.errors import ConfigError
+from mesh_mcl_ros.errors import ConfigError, InputError
 from mesh_mcl_ros.filter import ParticleFilter
 from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.geometry import quat_from_yaw
@@ -143,3 +143,121 @@ def test_localizer_uses_the_building_mesh_in_map_mode(room, rng):
     cfg.filter.map_likelihood = False
     assert build_localizer(cfg, rng, source=Source(), building=Building()).filter.map_model \
         is None
+
+
+def test_seeded_from_hypotheses_the_map_alone_tracks_without_a_model(room, rng):
+    """Model-free mode: particles seeded round two hypotheses (one right, one 3 m off with
+    the heavier weight), then the map likelihood alone (``mog=None``) picks the right one;
+    nothing is injected."""
+    truth, yaw = np.array([-3.0, 1.0, 0.7]), 0.4
+    cfg = FilterConfig(num_particles=400, dbscan_min_samples=20)
+    r = np.random.default_rng(3)
+    pf = ParticleFilter(cfg, Config().motion, uniform_sampler, r,
+                        map_model=BeamLikelihood(room, cfg, r))
+    hyps = poses([truth, truth + [3.0, 0.0, 0.0]], [yaw, yaw])
+    pf.seed(hyps, np.array([0.3, 0.7]))
+    near = np.linalg.norm(pf.particles[:, :2] - truth[:2], axis=1) < 1.5
+    assert 0.2 < near.mean() < 0.4            # the weights split the particles
+    assert np.all(np.linalg.norm(pf.particles[~near, :2] - hyps[1, :2], axis=1) < 2.5)
+    for _ in range(6):
+        est = pf.step(geometry.IDENTITY.copy(), 0.0, None, scan_at(room, truth, yaw, r))
+    assert pf.map_used
+    assert np.linalg.norm(est.position[:2] - truth[:2]) < 0.2
+    assert est.converged
+    # without the map likelihood (or the scan) a MoG-less step is motion only
+    bare = ParticleFilter(cfg, Config().motion, uniform_sampler, r)
+    bare.seed(hyps)
+    before = bare.particles.copy()
+    bare.step(geometry.IDENTITY.copy(), 0.0, None, scan_at(room, truth, yaw, r))
+    np.testing.assert_allclose(bare.particles, before)
+    with pytest.raises(InputError, match='map likelihood'):
+        bare.observe(None, scan_at(room, truth, yaw, r))
+
+
+def test_seed_rejects_bad_hypotheses(rng):
+    cfg = FilterConfig(num_particles=50)
+    pf = ParticleFilter(cfg, Config().motion, uniform_sampler, rng)
+    with pytest.raises(InputError, match='finite'):
+        pf.seed(np.zeros((0, 7)))
+    with pytest.raises(InputError, match='weights'):
+        pf.seed(poses([[0.0, 0.0, 0.7]], [0.0]), np.array([0.0]))
+    with pytest.raises(InputError, match='weights'):
+        pf.seed(poses([[0.0, 0.0, 0.7]] * 2, [0.0, 1.0]), np.array([1.0]))
+
+
+def _walk_config() -> Config:
+    cfg = Config()
+    for key, value in (('filter.num_particles', 400), ('filter.dbscan_min_samples', 20),
+                       ('node.update_min_d', 0.0), ('node.update_min_a', 0.0),
+                       ('node.max_update_rate_hz', 0.0)):
+        cfg.set(key, value)
+    cfg.floors.check_normals = False          # solid boxes: their faces point outward
+    return cfg
+
+
+def test_without_a_model_the_localizer_is_seeded_by_the_search_and_tracks(room):
+    """No ``node.model_file``: ``locate.seed_filter=auto`` seeds the filter from the
+    single-scan search of the first cloud; the map likelihood alone tracks a walk."""
+    from mesh_mcl_ros.localizer import build_localizer
+    from mesh_mcl_ros.mesh import Building
+
+    cfg = _walk_config()
+    loc = build_localizer(cfg, np.random.default_rng(1),
+                          building=Building.from_mesh(l_room(), cfg))
+    assert loc.source is None and loc.locator is not None
+    rng = np.random.default_rng(2)
+    up = None
+    for i in range(6):
+        x, yaw = -3.5 + 0.2 * i, 0.4
+        odom = geometry.make_pose([0.2 * i, 0.0, 0.0], quat_from_yaw(np.zeros(1))[0])
+        loc.add_odometry(float(i), odom)
+        up = loc.process(float(i), scan_at(room, [x, 1.0, 0.7], yaw, rng)) or up
+        if i == 0:
+            first = up
+    assert loc.counters.seeds == 1 and loc.counters.updates == 6
+    assert first.mog is None and np.isnan(first.beta)
+    # the filter stands at the pose the search found from the first scan ...
+    assert np.linalg.norm(first.pose[:2] - [-3.5, 1.0]) < 0.3
+    # ... and follows the odometry, weighed by the map alone
+    assert np.linalg.norm(up.pose[:2] - [-2.5, 1.0]) < 0.2 and up.converged
+    loc.reinitialize()                       # the service: the next cloud is searched again
+    loc.add_odometry(6.0, geometry.make_pose([1.2, 0.0, 0.0], quat_from_yaw(np.zeros(1))[0]))
+    loc.process(6.0, scan_at(room, [-2.3, 1.0, 0.7], 0.4, rng))
+    assert loc.counters.seeds == 2
+    # a model is still needed where the search is off
+    cfg.locate.seed_filter = 'off'
+    with pytest.raises(ConfigError, match='model_file'):
+        build_localizer(cfg, np.random.default_rng(1), building=Building.from_mesh(l_room(), cfg))
+    cfg.locate.seed_filter = 'sometimes'
+    with pytest.raises(ConfigError, match='seed_filter'):
+        build_localizer(cfg, np.random.default_rng(1))
+
+
+def test_a_failed_search_keeps_the_particles_and_is_retried_while_unconverged(room, caplog):
+    from mesh_mcl_ros.localizer import Localizer
+
+    calls = []
+
+    def failing(points):
+        calls.append(len(points))
+        raise InputError('no standable floor')
+
+    other = trimesh.creation.box(extents=(30.0, 2.0, 3.0))   # a corridor: fits nowhere here
+    other.apply_translation((0, 0, 1.5))
+    corridor = MeshMap.from_trimesh(other)
+    for retry, expected in ((1, 2), (0, 1)):
+        cfg = _walk_config()
+        cfg.locate.seed_retry_updates = retry
+        loc = Localizer(cfg, None, uniform_sampler, np.random.default_rng(4), mesh_map=room,
+                        locator=failing)
+        calls.clear()
+        caplog.set_level('WARNING')
+        for i in range(2):               # from the uniform prior: not converged after one
+            loc.add_odometry(float(i), geometry.IDENTITY.copy())
+            up = loc.process(float(i), scan_at(corridor, [0.0, 0.0, 0.7], 0.0,
+                                               np.random.default_rng(i)))
+            assert up is not None and (i > 0 or not up.converged)
+        assert loc.counters.seed_failures == expected == len(calls)
+        assert loc.counters.seeds == 0 and 'single-scan search at 0.000 s failed' in caplog.text
+    with pytest.raises(ConfigError, match='seed_filter=map'):
+        Localizer(_walk_config(), None, uniform_sampler, np.random.default_rng(4))

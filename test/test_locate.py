@@ -16,7 +16,7 @@ from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.demo import ASSETS_DIR
 from mesh_mcl_ros.errors import ConfigError, InputError, NoFloorError
 from mesh_mcl_ros.lidar.scan_files import read_scan
-from mesh_mcl_ros.locate import locate
+from mesh_mcl_ros.locate import Hypothesis, locate, LocateResult, seed_poses
 from mesh_mcl_ros.mesh.reconstruct import mesh_from_scan
 from mesh_mcl_ros.mesh.scene import MeshMap
 from mesh_mcl_ros.model.heading import correlate, equalize
@@ -109,6 +109,33 @@ def test_locate_in_an_l_room_and_its_config_errors():
     cfg.locate.grid_m = 0.25
     with pytest.raises(InputError):
         locate(np.full((100, 3), 50.0), mesh_map, cfg)      # nothing within 20 m
+
+
+def test_seed_poses_tempers_the_scores_and_prefers_registered_hypotheses():
+    class Reg:
+        def __init__(self, accepted):
+            self.accepted = accepted
+
+    pose = geometry.make_pose([1.0, 2.0, 0.7], geometry.quat_from_yaw(0.3))
+    other = geometry.make_pose([5.0, 2.0, 3.7], geometry.quat_from_yaw(0.3))
+    far = geometry.make_pose([9.0, 2.0, 0.7], geometry.quat_from_yaw(0.3))
+    hyps = [Hypothesis(pose, 93.0, Reg(True)), Hypothesis(other, 88.0, Reg(True)),
+            Hypothesis(far, 120.0, Reg(False))]       # unregistered: left out
+    cfg = Config()
+    result = LocateResult(hyps, np.zeros(1), 'walls', 3, 'map', 1.0)
+    poses, weights = seed_poses(result, cfg)
+    np.testing.assert_allclose(poses, [pose, other])
+    # exp(0.05 * -5) = 0.78: two storeys 5 nats apart share the particles
+    assert weights == pytest.approx([1 / (1 + np.exp(-0.25)), 1 - 1 / (1 + np.exp(-0.25))])
+    hyps[1] = Hypothesis(other, -7.0, Reg(True))       # 100 nats worse: 0.7 %
+    poses, weights = seed_poses(LocateResult(hyps, np.zeros(1), 'walls', 3, 'map', 1.0), cfg)
+    assert weights[1] == pytest.approx(np.exp(-5.0) / (1 + np.exp(-5.0)))
+    # nothing registered: every hypothesis
+    unreg = [Hypothesis(pose, 1.0), Hypothesis(far, 1.0)]
+    poses, weights = seed_poses(LocateResult(unreg, np.zeros(1), 'walls', 2, 'map', 1.0), cfg)
+    assert len(poses) == 2 and weights == pytest.approx([0.5, 0.5])
+    with pytest.raises(InputError, match='no hypothesis'):
+        seed_poses(LocateResult([], np.zeros(1), 'walls', 0, 'map', 1.0), cfg)
 
 
 def test_a_tilted_scan_is_levelled_and_located():

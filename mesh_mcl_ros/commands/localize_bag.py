@@ -1,5 +1,6 @@
-"""``mesh-mcl localize-bag BAG --model FILE --mesh FILE_OR_WORLD [--gt TUM] [--out DIR]
-[--json]``: the node's pipeline offline, without middleware.
+"""``mesh-mcl localize-bag BAG --mesh FILE_OR_WORLD [--model FILE] [--gt TUM] [--out DIR]
+[--json]``: the node's pipeline offline, without middleware (without ``--model``: no trained
+model, ``locate.seed_filter``).
 
 Reads the bag's odometry and clouds in log-time order into a
 :class:`~mesh_mcl_ros.localizer.Localizer` (the same gating, interpolation and extrinsic as
@@ -72,7 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser('localize-bag', help='run the localizer on a bag offline')
     p.add_argument('bag', nargs='+', help='ROS 1 .bag file(s) or ROS 2 bag directory(ies) '
                    '(.mcap / .db3); several: merged in time (one bag per sensor)')
-    p.add_argument('--model', required=True, help='exported model file (mesh-mcl export)')
+    p.add_argument('--model', default='',
+                   help='exported model file (mesh-mcl export); without one the filter is '
+                        'seeded by the single-scan search of the mesh and weighed by the map '
+                        'alone (locate.seed_filter)')
     p.add_argument('--mesh', required=True, help='the map: mesh / IFC file or a world name')
     p.add_argument('--gt', help='ground truth TUM file (default: the ground-truth topic)')
     p.add_argument('--out', default='results/localize_bag', help='output folder')
@@ -206,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
         'converged_fraction': float(result.converged.mean()) if len(result.converged) else 0.0,
         'model_latency_ms_p50': float(np.median(result.model_latency_ms))
         if len(result.model_latency_ms) else None,
+        'seeds': int(result.counters.seeds),
         'trajectory': str(out / 'estimate.tum'), 'metrics': None,
     }
     gt = _ground_truth(args)

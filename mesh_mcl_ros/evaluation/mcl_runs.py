@@ -154,7 +154,9 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
             wanted = set(snapshot_sequences.get(s, ()))
             for t in range(len(seq)):
                 fresh = t == 0 or (reinit_every is not None and t % reinit_every == 0)
-                if fresh and t > 0:  # the constructor initialised it for t = 0
+                if fresh and method.seeder is not None:
+                    pf.seed(*method.seeder(seq.scans[t]))
+                elif fresh and t > 0:  # the constructor initialised it for t = 0
                     pf.initialize()
                 delta, dt = step_inputs(seq, t, fresh)
                 est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])

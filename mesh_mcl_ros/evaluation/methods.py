@@ -38,12 +38,16 @@ PREDICT_BATCH = 16
 
 @dataclass
 class Method:
-    """``name`` (a results key), ``source`` (``predict(points (P, 3) float32) -> MoG``) and
-    ``use_confidence`` (filter kappa scaled by the MoG's beta)."""
+    """``name`` (a results key), ``source`` (``predict(points (P, 3) float32) -> MoG``),
+    ``use_confidence`` (filter kappa scaled by the MoG's beta) and ``seeder`` (None, or
+    ``seeder(points) -> (poses (H, 7), weights (H,))``: every (re-)initialisation of the
+    filter starts from these hypotheses of the scan, ``ParticleFilter.seed``, instead of
+    the uniform prior -- a single-scan search, ``locate.seed_poses``)."""
 
     name: str
     source: Any
     use_confidence: bool = False
+    seeder: Any = None
 
     def place_estimate(self, points: np.ndarray, mog) -> np.ndarray:
         """Single position (3,) for place recognition (``filter.place_estimate``: the MoG

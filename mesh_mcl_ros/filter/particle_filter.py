@@ -9,7 +9,10 @@ One :meth:`ParticleFilter.step` per scan reads like the algorithm::
     inject(mog)          # K particle positions <- MoG means
     estimate()           # DBSCAN: centroid of the largest cluster
 
-With no observation (``mog=None``) only the motion model runs. With a ``map_model``
+With no observation (``mog=None``) only the motion model runs -- unless the filter has a
+``map_model`` and the scan's points: then the scan's likelihood in the mesh alone weighs the
+particles and nothing is injected (the model-free mode: no trained model, the particles
+seeded by a global search, :meth:`ParticleFilter.seed`). With a ``map_model``
 (:class:`~mesh_mcl_ros.filter.map_likelihood.BeamLikelihood`) and the scan's points, the
 weights are also multiplied by the scan's likelihood in the mesh at every particle, and
 with a ``storey_hedge`` (:mod:`~mesh_mcl_ros.filter.storeys`) injection (and, with
@@ -106,22 +109,48 @@ class ParticleFilter:
         if pose.shape != (7,) or not np.all(np.isfinite(pose)):
             raise InputError(f'set_pose needs a finite (7,) pose, got shape {pose.shape}')
         if covariance is None:
-            c = self.cfg
-            rp = np.deg2rad(c.init_sigma_roll_pitch_deg)
-            covariance = np.diag(np.square([c.init_sigma_xy_m, c.init_sigma_xy_m,
-                                            c.init_sigma_z_m, rp, rp,
-                                            np.deg2rad(c.init_sigma_yaw_deg)]))
+            covariance = self._init_covariance()
         covariance = np.asarray(covariance, float)
         if covariance.shape != (6, 6) or not np.all(np.isfinite(covariance)):
             raise InputError(f'set_pose covariance must be finite (6, 6), got shape '
                              f'{covariance.shape}')
-        n = self.num_particles
+        self._reset(self._draw_around(pose, covariance, self.num_particles))
+
+    def _init_covariance(self) -> np.ndarray:
+        """``(6, 6)`` diagonal of the ``filter.init_sigma_*`` std-devs (x, y, z, roll, pitch,
+        yaw; m^2 / rad^2)."""
+        c = self.cfg
+        rp = np.deg2rad(c.init_sigma_roll_pitch_deg)
+        return np.diag(np.square([c.init_sigma_xy_m, c.init_sigma_xy_m, c.init_sigma_z_m,
+                                  rp, rp, np.deg2rad(c.init_sigma_yaw_deg)]))
+
+    def _draw_around(self, pose: np.ndarray, covariance: np.ndarray, n: int) -> np.ndarray:
+        """``(n, 7)`` poses: positions ``pose + N(0, cov[:3, :3])``, orientations ``pose``
+        turned by a body-frame rotation vector ``N(0, cov[3:, 3:])``."""
         # symmetric PSD part only (a user's matrix may be slightly indefinite)
         sym = 0.5 * (covariance + covariance.T)
         vals, vecs = np.linalg.eigh(sym)
         draws = self.rng.standard_normal((n, 6)) * np.sqrt(np.clip(vals, 0.0, None)) @ vecs.T
         rot = geometry.rotation(pose) * Rotation.from_rotvec(draws[:, 3:])
-        self._reset(geometry.make_pose(pose[:3] + draws[:, :3], rot.as_quat()))
+        return geometry.make_pose(pose[:3] + draws[:, :3], rot.as_quat())
+
+    def seed(self, poses: np.ndarray, weights: np.ndarray | None = None) -> None:
+        """Initialise from weighted pose hypotheses (a global search of one scan,
+        :func:`mesh_mcl_ros.locate.seed_poses`): each particle picks hypothesis ``i`` with
+        probability ``weights[i]`` (None: equal) and is drawn around it with the
+        ``filter.init_sigma_*`` std-devs, as :meth:`set_pose`. poses: ``(H, 7)`` map frame."""
+        poses = np.asarray(poses, float).reshape(-1, 7)
+        if len(poses) == 0 or not np.all(np.isfinite(poses)):
+            raise InputError(f'seed needs finite (H, 7) poses, got shape {poses.shape}')
+        w = np.full(len(poses), 1.0) if weights is None else np.asarray(weights, float)
+        if w.shape != (len(poses),) or not np.all(np.isfinite(w)) or np.any(w < 0) \
+                or w.sum() <= 0:
+            raise InputError('seed weights must be finite, >= 0, not all 0, one per pose')
+        n = self.num_particles
+        counts = self.rng.multinomial(n, w / w.sum())
+        cov = self._init_covariance()
+        drawn = [self._draw_around(p, cov, int(k)) for p, k in zip(poses, counts) if k > 0]
+        self._reset(np.concatenate(drawn)[self.rng.permutation(n)])
 
     def _reset(self, poses: np.ndarray) -> None:
         self.tracking = False
@@ -135,18 +164,26 @@ class ParticleFilter:
     def step(self, delta: np.ndarray, dt_s: float, mog: MoG | None,
              points: np.ndarray | None = None) -> Estimate:
         """One filter step for odometry ``delta`` ``(7,)`` (body-frame relative pose since the
-        last step) over ``dt_s`` seconds and the observation ``mog`` (None: motion only);
-        ``points`` ``(P, 3)`` the scan (sensor frame), used by the map likelihood."""
+        last step) over ``dt_s`` seconds and the observation ``mog`` (None: motion only, or
+        the map likelihood alone when the filter has a ``map_model`` and ``points`` are
+        given); ``points`` ``(P, 3)`` the scan (sensor frame), used by the map likelihood."""
         self.predict(delta, dt_s)
-        return self.estimate() if mog is None else self.observe(mog, points)
+        if mog is None and (points is None or self.map_model is None):
+            return self.estimate()
+        return self.observe(mog, points)
 
-    def observe(self, mog: MoG, points: np.ndarray | None = None) -> Estimate:
+    def observe(self, mog: MoG | None, points: np.ndarray | None = None) -> Estimate:
         """The observation half of :meth:`step` (after :meth:`predict`): weigh by ``mog``
         (hedged, :meth:`hedged`) and the scan ``points`` in the mesh, resample, inject,
-        estimate, and in map mode the storey test (:meth:`test_storey`)."""
-        self.update(self.hedged(mog), points)
+        estimate, and in map mode the storey test (:meth:`test_storey`). ``mog=None``
+        (model-free, map mode only): the scan's map likelihood alone, nothing injected."""
+        if mog is None and (points is None or self.map_model is None):
+            raise InputError('an observation without a MoG needs the map likelihood '
+                             '(filter.map_likelihood with the mesh) and the scan')
+        self.update(None if mog is None else self.hedged(mog), points)
         self.resample()
-        self.inject(mog)
+        if mog is not None:
+            self.inject(mog)
         est = self.estimate()
         if points is not None and self.storey_test is not None:
             est = self.test_storey(est, points)
@@ -199,22 +236,24 @@ class ParticleFilter:
         """Motion model (``filter.motion``)."""
         self.particles = apply_motion(self.particles, delta, dt_s, self.motion, self.rng)
 
-    def update(self, mog: MoG, points: np.ndarray | None = None) -> None:
-        """Multiply the weights by ``w(r)`` (paper Eq. 4) -- and by the scan's map likelihood
-        when the filter has a ``map_model`` and ``points`` are given -- and normalise, in log
-        space."""
+    def update(self, mog: MoG | None, points: np.ndarray | None = None) -> None:
+        """Multiply the weights by ``w(r)`` (paper Eq. 4; ``mog=None``: left out) -- and by
+        the scan's map likelihood when the filter has a ``map_model`` and ``points`` are
+        given -- and normalise, in log space."""
         n = len(self.particles)
         if len(self.weights) != n:      # particles replaced from outside without weights
             self.weights = np.full(n, 1.0 / n)
-        yaws = geometry.yaw_of(self.particles[:, 3:]) if getattr(mog, 'uses_heading', False) \
-            else None
-        log_p = mog.log_likelihood(self.particles[:, :3], yaws) if yaws is not None \
-            else mog.log_likelihood(self.particles[:, :3])
-        # map mode's kappa only where injection can place full poses (MoGs with headings)
-        kappa = kappa_for(mog, self.cfg, self.map_model is not None and yaws is not None)
         with np.errstate(divide='ignore'):
             log_prior = np.log(self.weights)
-        log_w = log_prior + log_observation_weights(log_p, kappa, n)
+        log_w = log_prior.copy()
+        if mog is not None:
+            yaws = geometry.yaw_of(self.particles[:, 3:]) \
+                if getattr(mog, 'uses_heading', False) else None
+            log_p = mog.log_likelihood(self.particles[:, :3], yaws) if yaws is not None \
+                else mog.log_likelihood(self.particles[:, :3])
+            # map mode's kappa only where injection can place full poses (MoGs with headings)
+            kappa = kappa_for(mog, self.cfg, self.map_model is not None and yaws is not None)
+            log_w = log_w + log_observation_weights(log_p, kappa, n)
         self.map_used = False
         if self.map_model is not None and points is not None:
             log_map = self.map_model.log_likelihood(self.particles, points, log_prior=log_prior)

@@ -404,7 +404,9 @@ class LocalizerNode(LifecycleNode):
         self.last_latency_ms = (time.perf_counter() - t_received) * 1e3
         self.last_update = update
         self.publish_particles(stamp_ns)
-        self.hypotheses_pub.publish(conversions.mog_to_markers(update.mog, stamp_ns, frame))
+        if update.mog is not None:    # None: no model (locate.seed_filter)
+            self.hypotheses_pub.publish(conversions.mog_to_markers(update.mog, stamp_ns,
+                                                                   frame))
         self.publish_diagnostics()
 
     def _frames(self) -> dict[str, str]:
@@ -483,6 +485,8 @@ class LocalizerNode(LifecycleNode):
             'no_motion': loc.no_motion,
             'resets': loc.resets,
             'storey_moves': loc.storey_moves,
+            'seeds': loc.seeds,
+            'seed_failures': loc.seed_failures,
             'odom_rejected': self.counters.odom_rejected,
             'odom_out_of_order': loc.odom_out_of_order,
             'odom_frame': self.frames['odom'],
