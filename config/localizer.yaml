@@ -6,7 +6,9 @@
 /**:
   ros__parameters:
     node:
-      # exported model (mesh-mcl export) and the mesh it was trained on (file or world name)
+      # exported model (mesh-mcl export) and the mesh it was trained on (file or world name);
+      # model_file empty: no model -- the first scan is located in the mesh (locate.*) and
+      # the map likelihood alone weighs the particles
       model_file: ''
       mesh_file: ''
       global_frame_id: map
@@ -53,3 +55,10 @@
       min_range_m: 0.5
       max_range_m: 20.0
       num_points: 2048
+    locate:
+      # seed every global (re-)initialisation from the single-scan search of its first
+      # cloud: auto (map without a model, off with one), off, map (the whole floor of the
+      # mesh, seconds to a minute a search)
+      seed_filter: auto
+      # search again after this many updates in a row without a converged estimate
+      seed_retry_updates: 30

@@ -736,16 +736,19 @@ class LocateConfig:
     #: The localizer (node, ``localize-bag``) starts every global (re-)initialisation from
     #: the search of its first scan instead of particles spread over the whole building:
     #: ``off``; ``map`` (every floor cell, no model: seconds to a minute a search, see
-    #: README "Locating one scan"); ``model`` (round the model's MoG: a fraction of a
-    #: second, misses where the MoG does); ``auto``: ``map`` without a model, ``off`` with
-    #: one. The particles are drawn round the hypotheses (``locate.seed_poses``,
+    #: README "Locating one scan"); ``auto``: ``map`` without a model, ``off`` with one.
+    #: (Searching round the model's MoG instead, 20x faster, cost the apartment model
+    #: Continuous 0.90 -> 0.87: the MoG of one scan is often wrong, and a seed there
+    #: replaces the uniform prior's hedge; docs/studies/locate_seed.) The particles are
+    #: drawn round the hypotheses (``locate.seed_poses``,
     #: ``filter.init_sigma_*``). Without a ``node.model_file`` the localizer runs without a
     #: trained model: seeded by the search, weighed by the map likelihood alone
     #: (``filter.map_likelihood`` must be on).
     seed_filter: str = 'auto'
     #: Search again (and reseed) after this many updates in a row without a converged
-    #: estimate (0: only at (re-)initialisation). Without a model nothing else brings a
-    #: lost filter back.
+    #: estimate or with the map term left out (a converged cloud that the scans no longer
+    #: fit, ``filter.map_min_inliers``); 0: only at (re-)initialisation. Without a model
+    #: nothing else brings a lost filter back.
     seed_retry_updates: int = 30
 
 

@@ -46,8 +46,8 @@ from mesh_mcl_ros.model.mog import MoG
 #: Quaternions whose norm is further than this from 1 are refused as extrinsics.
 QUAT_NORM_TOL = 1e-3
 #: ``locate.seed_filter`` values: ``map`` without a model and ``off`` with one, no search,
-#: the whole floor of the mesh, round the MoG.
-SEED_MODES = ('auto', 'off', 'map', 'model')
+#: the whole floor of the mesh.
+SEED_MODES = ('auto', 'off', 'map')
 #: ``locator(points) -> (poses (H, 7), weights (H,))``: sensor-pose hypotheses, map frame.
 Locator = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -273,7 +273,8 @@ class Localizer:
             weights (H,))`` LiDAR pose hypotheses in the map frame (the single-scan search,
             ``locate.seed_filter``): the first cloud after every (re-)initialisation, and
             after ``locate.seed_retry_updates`` updates in a row without a converged
-            estimate, seeds the filter from them (``ParticleFilter.seed``).
+            estimate (or with the map term left out: a converged cloud the scans no longer
+            fit), seeds the filter from them (``ParticleFilter.seed``).
     """
 
     def __init__(self, config: Config, source: Optional[ObservationSource],
@@ -387,7 +388,10 @@ class Localizer:
                           f'z {estimate.position[2]:.2f} m (filter.map_storey_test_*)')
         self._last_stamp, self._last_odom, self._force_update = stamp, odom, False
         self.counters.updates += 1
-        self._unconverged = 0 if estimate.converged else self._unconverged + 1
+        # lost: no converged estimate, or a converged cloud the scans no longer fit (the map
+        # term left out, filter.map_min_inliers)
+        fits = self.filter.map_used or self.filter.map_model is None
+        self._unconverged = 0 if estimate.converged and fits else self._unconverged + 1
         retry = self.config.locate.seed_retry_updates
         if self.locator is not None and retry > 0 and self._unconverged >= retry:
             self._seed_pending = True
@@ -638,7 +642,7 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
     ``filter.map_likelihood``) and ``node.model_file`` as the observation model,
     checked against the mesh fingerprint; ``config.preprocess`` then becomes the model's own
     (the one it was trained with). ``rng`` defaults to ``default_rng(node.seed)``. With
-    ``locate.seed_filter`` (``map`` / ``model``) the building's mesh also gives the
+    ``locate.seed_filter=map`` the building's mesh also gives the
     single-scan search that seeds the filter (:func:`make_locator`); an empty
     ``node.model_file`` (with ``auto`` or ``map``) runs without a model.
     """
@@ -672,8 +676,7 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
             config.preprocess = dataclasses.replace(trained.preprocess)
     mesh_map = building.mesh_map if building is not None \
         and (config.filter.map_likelihood or config.refine.enabled) else None
-    locator = None if seeding == 'off' else make_locator(
-        config, building.mesh_map, source if seeding == 'model' else None, rng, seeding)
+    locator = None if seeding == 'off' else make_locator(config, building.mesh_map, rng)
     if model_free:
         (log or logging.getLogger(__name__)).info(
             'no node.model_file: localizing without a model (locate.seed_filter=map: the '
@@ -682,23 +685,17 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
                      locator=locator)
 
 
-def make_locator(config: Config, mesh_map: Any, model: Any = None,
-                 rng: np.random.Generator | None = None, mode: str = 'map') -> Locator:
+def make_locator(config: Config, mesh_map: Any,
+                 rng: np.random.Generator | None = None) -> Locator:
     """The ``locator`` of :class:`Localizer`: :func:`mesh_mcl_ros.locate.locate` of a scan in
-    ``mesh_map`` (round ``model``'s MoG when given, ``locate.seed_filter=model``; it must
-    be an ``ObservationModel``), its hypotheses as the filter's seed
-    (:func:`mesh_mcl_ros.locate.seed_poses`). Each search draws its seed from ``rng``.
-    ``mode``: ``map`` or ``model`` (``locate.seed_filter`` resolved)."""
+    ``mesh_map`` (the whole floor, no model), its hypotheses as the filter's seed
+    (:func:`mesh_mcl_ros.locate.seed_poses`). Each search draws its seed from ``rng``."""
     from mesh_mcl_ros.locate import locate, seed_poses
 
-    if mode == 'model' and not hasattr(model, 'heading_mode'):
-        raise ConfigError('locate.seed_filter=model needs a trained model (node.model_file); '
-                          'use locate.seed_filter=map without one')
     rng = rng if rng is not None else np.random.default_rng(config.node.seed)
 
     def locator(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        result = locate(points, mesh_map, config, model=model,
-                        seed=int(rng.integers(2 ** 31)))
+        result = locate(points, mesh_map, config, seed=int(rng.integers(2 ** 31)))
         return seed_poses(result, config)
 
     return locator

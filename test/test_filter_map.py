@@ -261,3 +261,38 @@ def test_a_failed_search_keeps_the_particles_and_is_retried_while_unconverged(ro
         assert loc.counters.seeds == 0 and 'single-scan search at 0.000 s failed' in caplog.text
     with pytest.raises(ConfigError, match='seed_filter=map'):
         Localizer(_walk_config(), None, uniform_sampler, np.random.default_rng(4))
+
+
+def test_a_converged_cloud_the_scans_no_longer_fit_is_searched_again(room):
+    """Tracking, the map term is left out while no particle explains the scan
+    (``filter.map_min_inliers``); after ``locate.seed_retry_updates`` such updates the
+    localizer searches again."""
+    from mesh_mcl_ros.localizer import Localizer
+
+    truth = poses([[-3.0, 1.0, 0.7]], [0.4])
+    calls = []
+
+    def locator(points):
+        calls.append(len(points))
+        return truth, np.ones(1)
+
+    other = trimesh.creation.box(extents=(30.0, 2.0, 3.0))
+    other.apply_translation((0, 0, 1.5))
+    corridor = MeshMap.from_trimesh(other)
+    cfg = _walk_config()
+    cfg.locate.seed_retry_updates = 2
+    loc = Localizer(cfg, None, uniform_sampler, np.random.default_rng(5), mesh_map=room,
+                    locator=locator)
+    rng = np.random.default_rng(6)
+    scans = [scan_at(room, truth[0, :3], 0.4, rng)] * 2 \
+        + [scan_at(corridor, [0.0, 0.0, 0.7], 0.0, rng)] * 3
+    used = []
+    for i, scan in enumerate(scans):
+        loc.add_odometry(float(i), geometry.IDENTITY.copy())
+        up = loc.process(float(i), scan)
+        used.append(loc.filter.map_used)
+        assert up.converged
+    # updates 3 and 4 leave the map term out; update 5 searches again, and the reseeded
+    # (no longer tracking) filter weighs with the map again
+    assert used == [True, True, False, False, True]
+    assert len(calls) == 2 and loc.counters.seeds == 2

@@ -140,6 +140,7 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
     ``MeshMap`` for ``filter.map_likelihood`` (the query scans are then weighed in it too).
     """
     stream = CONTINUOUS_STREAM if reinit_every is None else REINIT_STREAM
+    retry = cfg.locate.seed_retry_updates
     snapshot_sequences = snapshot_sequences or {}
     run = ModeRun([], [])
     mode = 'continuous' if reinit_every is None else 'reinit'
@@ -152,14 +153,22 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
             steps, errors, yaw_errors, snaps, estimates = [], [], [], [], []
             feedback = cfg.refine.recenter
             wanted = set(snapshot_sequences.get(s, ()))
+            unconverged = 0
             for t in range(len(seq)):
                 fresh = t == 0 or (reinit_every is not None and t % reinit_every == 0)
-                if fresh and method.seeder is not None:
+                # a seeded method searches again after locate.seed_retry_updates steps in a
+                # row without a converged estimate or with the map term left out (a cloud
+                # no scan fits), as the localizer does
+                reseed = method.seeder is not None and retry > 0 and unconverged >= retry
+                if (fresh or reseed) and method.seeder is not None:
                     pf.seed(*method.seeder(seq.scans[t]))
+                    unconverged = 0
                 elif fresh and t > 0:  # the constructor initialised it for t = 0
                     pf.initialize()
-                delta, dt = step_inputs(seq, t, fresh)
+                delta, dt = step_inputs(seq, t, fresh or reseed)
                 est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])
+                unconverged = 0 if est.converged and (pf.map_used or pf.map_model is None) \
+                    else unconverged + 1
                 step = t + 1
                 scored = reinit_every is None or step % reinit_every == 0
                 # with refine.recenter the registration feeds the filter: run it every step

@@ -6,13 +6,21 @@ queries and filter seeds --
   shipped map mode);
 * ``model+seed``: the same, every (re-)initialisation seeded by ``locate`` on that step's scan
   (``ParticleFilter.seed`` of ``locate.seed_poses``);
+* ``model+model-seed``: as ``model+seed``, the search round the model's MoG
+  (``locate.seed_filter=model``);
 * ``seed only``: no model at all -- seeded by ``locate``, weighed by the map likelihood alone,
   nothing injected (``ParticleFilter.step`` with ``mog=None``).
 
-usage: seed_study.py WORLD MODEL|none QSEED FSEEDS [LEVEL]
+Every seeded variant searches again after ``locate.seed_retry_updates`` steps in a row
+without a converged estimate (``evaluation.mcl_runs.run_mode``, as the localizer does).
+
+usage: seed_study.py WORLD MODEL|none QSEED FSEEDS [LEVEL] [VARIANTS]
+VARIANTS: comma-separated names above (default: all that the MODEL argument allows).
+QSEED 1 and FSEEDS 1 are the queries and filter draws of ``mesh-mcl evaluate --seed 1``.
 Run from the repository root with the venv's python. Each scan is located once (the search
 does not depend on the filter seed) and the result reused by every variant."""
 from pathlib import Path
+import pickle
 import sys
 import time
 
@@ -29,23 +37,34 @@ from mesh_mcl_ros.locate import locate, seed_poses  # noqa: E402
 world, model, qseed = sys.argv[1], sys.argv[2], int(sys.argv[3])
 fseeds = [int(s) for s in sys.argv[4].split(',')]
 level = sys.argv[5] if len(sys.argv) > 5 else 'light'
+wanted = sys.argv[6].split(',') if len(sys.argv) > 6 else None
 cfg, mb, seqs = queries(world, qseed, level)
 
-cache, found, seconds = {}, [], []
+# located scans, kept between runs (the search does not depend on the filter or variant)
+CACHE = Path.home() / 'runs' / f'locate_cache_{world}_{qseed}_{level}.pkl'
+cache = pickle.loads(CACHE.read_bytes()) if CACHE.exists() else {}
+found, seconds, counted = {}, {}, set()
 
 
-def seeder_for(seq_index):
+def seeder_for(model=None):
+    kind = 'map' if model is None else 'model'
+
     def seeder(points):
-        key = (seq_index[0], points.tobytes()[:64], float(points.sum()))
+        key = (kind, points.tobytes()[:64], float(points.sum()))
         if key not in cache:
             t0 = time.time()
-            res = locate(points, mb.mesh_map, cfg, seed=0)
-            seconds.append(time.time() - t0)
-            cache[key] = seed_poses(res, cfg)
-            truth = seq_truth.get(key[1:])
-            if truth is not None:
-                found.append(float(np.linalg.norm(res.best.pose[:3] - truth[:3])))
-        return cache[key]
+            res = locate(points, mb.mesh_map, cfg, model=model, seed=0)
+            truth = seq_truth[key[1:]]
+            cache[key] = (seed_poses(res, cfg), time.time() - t0,
+                          float(np.linalg.norm(res.best.pose[:3] - truth[:3])))
+            CACHE.parent.mkdir(parents=True, exist_ok=True)
+            CACHE.write_bytes(pickle.dumps(cache))
+        seed, sec, err = cache[key]
+        if key not in counted:
+            counted.add(key)
+            seconds.setdefault(kind, []).append(sec)
+            found.setdefault(kind, []).append(err)
+        return seed
     return seeder
 
 
@@ -55,8 +74,7 @@ for seq in seqs:
     for t in range(len(seq)):
         p = seq.scans[t]
         seq_truth[(p.tobytes()[:64], float(p.sum()))] = seq.truth[t]
-current = [0]
-seeder = seeder_for(current)
+seeder = seeder_for()
 
 
 def r1(run):
@@ -69,9 +87,12 @@ if model != 'none':
     plain = Method('decoder_conf', src, True)
     preds = predict_all(plain, seqs, False)
     variants += [('model', plain, preds),
-                 ('model+seed', Method('decoder_conf', src, True, seeder), preds)]
+                 ('model+seed', Method('decoder_conf', src, True, seeder), preds),
+                 ('model+model-seed', Method('decoder_conf', src, True, seeder_for(src)),
+                  preds)]
 none_preds = Predictions([[None] * len(s) for s in seqs], [np.zeros((len(s), 3)) for s in seqs])
 variants.append(('seed only', Method('locate', None, False, seeder), none_preds))
+variants = [v for v in variants if wanted is None or v[0] in wanted]
 
 for name, method, preds in variants:
     rows = []
@@ -87,7 +108,8 @@ for name, method, preds in variants:
               f'first fix (step) {first} ({time.time() - t0:.0f}s)', flush=True)
     a = np.array(rows)
     print(f'{name}: map C {a[:, 0].mean():.3f} R {a[:, 1].mean():.3f}', flush=True)
-f = np.array(found)
-print(f'locate: {len(f)} scans, best hypothesis within 1 m {np.mean(f < 1.0):.3f}, '
-      f'within 0.25 m {np.mean(f < 0.25):.3f}, median {np.median(seconds):.1f} s a scan',
-      flush=True)
+for kind, errors in found.items():
+    f = np.array(errors)
+    print(f'locate ({kind}): {len(f)} scans, best hypothesis within 1 m {np.mean(f < 1.0):.3f}, '
+          f'within 0.25 m {np.mean(f < 0.25):.3f}, median {np.median(seconds[kind]):.1f} s a '
+          'scan', flush=True)
