@@ -98,6 +98,10 @@ ORACLE_BETA = 0.9
 ORACLE_DECOYS = 2
 
 
+#: ``summary.json``'s ``source`` of ``--no-model``.
+NO_MODEL_SOURCE = 'no model: single-scan search of the mesh (locate) + map likelihood'
+
+
 # ---------------------------------------------------------------------------------- options
 @dataclass
 class DemoOptions:
@@ -116,6 +120,9 @@ class DemoOptions:
     replay_rate: float = 1.0           #: bag playback speed factor (1: real time)
     domain_id: Optional[int] = None
     oracle: bool = False               #: ground-truth oracle instead of the model
+    #: no model: the first scan located in the mesh (``locate.seed_filter``), the map
+    #: likelihood alone weighs the particles
+    no_model: bool = False
 
     @property
     def walk_s(self) -> float:
@@ -131,6 +138,8 @@ class DemoOptions:
         """Raises InputError for values the demo cannot run with."""
         if self.world and self.mesh:
             raise InputError('give either --world or --mesh, not both')
+        if self.no_model and (self.model or self.oracle):
+            raise InputError('--no-model excludes --model and --oracle')
         if self.walk_s <= 0 or self.cloud_rate_hz <= 0 or self.replay_rate <= 0:
             raise InputError('--duration, --cloud-rate and --rate must be > 0')
         if self.odom_rate_hz < self.cloud_rate_hz:
@@ -165,7 +174,7 @@ def resolve_model(opts: DemoOptions) -> Path:
         return path
     if opts.mesh:
         raise ModelFileError(f'--mesh needs --model (the shipped model knows only the '
-                             f'{DEFAULT_WORLD} world); {training_hint(opts)}')
+                             f'{DEFAULT_WORLD} world) or --no-model; {training_hint(opts)}')
     path = ASSETS_DIR / f'{opts.world or DEFAULT_WORLD}.pt'
     if not path.is_file():
         raise ModelFileError(f'no shipped model {path}; {training_hint(opts)}, or run '
@@ -568,7 +577,8 @@ def run_demo(opts: DemoOptions, cfg: Optional[Config] = None,
         source_factory = truth_source
     cfg = cfg if cfg is not None else Config()
     stdout = stdout if stdout is not None else sys.stdout
-    model_path = resolve_model(opts) if source_factory is None else None
+    model_path = resolve_model(opts) if source_factory is None and not opts.no_model \
+        else None
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     # independent streams: the walk does not depend on whether a model is warmed up
@@ -592,9 +602,13 @@ def run_demo(opts: DemoOptions, cfg: Optional[Config] = None,
                                 opts.odom_rate_hz, walk_rng)
         gt_stamps, gt_poses = read_poses(bag.path, Topics().ground_truth)
         log.info('bag %s: %d clouds, %.0f MB', bag.path, bag.n_clouds, bag.size_bytes / 1e6)
-    source = model if model is not None else source_factory(scene, bag, source_rng)
-    source_name = f'model {model_path}' if model is not None else \
-        getattr(source, 'description', type(source).__name__)
+    if model is not None:
+        source, source_name = model, f'model {model_path}'
+    elif source_factory is not None:
+        source = source_factory(scene, bag, source_rng)
+        source_name = getattr(source, 'description', type(source).__name__)
+    else:       # no model: the node seeds from the single-scan search (locate.seed_filter)
+        source, source_name = None, NO_MODEL_SOURCE
     cfg.node.mesh_file = str(opts.mesh or opts.world or DEFAULT_WORLD)
     cfg.node.model_file = str(model_path or '')
 

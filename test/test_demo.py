@@ -90,6 +90,17 @@ def test_quick_demo_through_the_node_with_the_oracle(tmp_path):
     _check_pictures(tmp_path)
 
 
+def test_demo_without_a_model_locates_the_first_scan_and_tracks(tmp_path):
+    """``--no-model``: the node seeds the filter from the single-scan search of the first
+    cloud (``locate.seed_filter``) and the map likelihood alone tracks the walk."""
+    opts = demo.DemoOptions(quick=True, out=tmp_path, no_model=True, duration_s=12.0)
+    s = demo.run_demo(opts, stdout=io.StringIO()).summary
+    assert s['source'] == demo.NO_MODEL_SOURCE
+    assert s['node']['seeds'] == 1 and s['node']['seed_failures'] == 0
+    assert s['updates_to_first_fix'] is not None and s['updates_to_first_fix'] <= 2
+    assert s['recall@1_after_fix'] >= 0.9 and s['final_error_m'] < 0.5
+
+
 @pytest.mark.skipif(not SHIPPED.is_file(),
                     reason=f'no shipped model {SHIPPED} (README: training section)')
 def test_quick_demo_with_the_shipped_model_converges(tmp_path, capsys):
@@ -205,17 +216,25 @@ def test_key_frames_and_storeys():
         [0, 0, 1, 1, 1])
 
 
-def test_cli_falls_back_to_the_oracle_without_a_shipped_model(tmp_path, monkeypatch, capsys):
-    """No --model and no shipped asset: the demo says so loudly and runs the oracle."""
+def test_cli_runs_without_a_model_where_none_is_shipped(tmp_path, monkeypatch, capsys):
+    """No --model and no shipped asset: the demo says so loudly and localizes without a
+    model (single-scan search + map likelihood); a --mesh without --model too."""
     from mesh_mcl_ros import cli, demo
 
     monkeypatch.setattr(demo, 'ASSETS_DIR', tmp_path / 'no_assets')
-    seen = {}
-    monkeypatch.setattr(demo, 'run_demo', lambda opts, cfg: seen.setdefault('opts', opts))
+    seen = []
+    monkeypatch.setattr(demo, 'run_demo', lambda opts, cfg: seen.append(opts))
     assert cli.main(['demo', '--quick', '--out', str(tmp_path / 'out')]) == 0
-    assert seen['opts'].oracle is True
+    assert seen[-1].no_model is True and seen[-1].oracle is False
     err = capsys.readouterr().err
     assert 'No shipped model' in err and 'NOT the learned model' in err
+    assert cli.main(['demo', '--mesh', str(tmp_path / 'house.ifc'), '--out',
+                     str(tmp_path / 'o2')]) == 0
+    assert seen[-1].no_model is True and 'without a model' in capsys.readouterr().err
+    assert cli.main(['demo', '--oracle', '--out', str(tmp_path / 'o3')]) == 0
+    assert seen[-1].no_model is False and seen[-1].oracle is True
+    with pytest.raises(InputError, match='--no-model'):
+        demo.DemoOptions(no_model=True, oracle=True).validate()
     # the README section it points to exists
     flat = ' '.join(err.replace('[demo]', ' ').split())
     section = re.search(r'see README, "([^"]+)"', flat).group(1)

@@ -1,6 +1,8 @@
 """``mesh-mcl demo [--world NAME | --mesh FILE] [--model FILE] [--out DIR] [--duration S]
-[--as-built LEVEL] [--seed S] [--quick]``: global localization of a simulated walk through
-the real ROS node, with pictures (:mod:`mesh_mcl_ros.demo`).
+[--as-built LEVEL] [--seed S] [--quick] [--no-model | --oracle]``: global localization of a
+simulated walk through the real ROS node, with pictures (:mod:`mesh_mcl_ros.demo`). Without
+a trained model (``--no-model``, a ``--mesh`` without ``--model``, or a world with no shipped
+model) the node localizes from the single-scan search of the mesh and the map likelihood.
 
 One line per filter update and a summary go to stdout; stage timings, logs and progress to
 stderr. ``DIR`` receives the bag, ``updates.csv``, ``summary.json``, ``config.yaml`` and the
@@ -26,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     'into the localizer node from a global start and show how it converges.')
     src = p.add_mutually_exclusive_group()
     src.add_argument('--world', help=f'benchmark world (default {demo.DEFAULT_WORLD})')
-    src.add_argument('--mesh', help='your own map: a mesh / IFC file (needs --model)')
+    src.add_argument('--mesh', help='your own map: a mesh / IFC file (with --model, else '
+                                    'without a model)')
     p.add_argument('--model', help='exported model file (default: the shipped '
                                    'mesh_mcl_ros/assets/<world>.pt)')
     p.add_argument('--out', default='results/demo', help='output folder (default results/demo)')
@@ -47,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help='ROS_DOMAIN_ID of the run (default: a private one per process)')
     p.add_argument('--oracle', action='store_true',
                    help='no model: a MoG on the ground truth (checks the ROS plumbing only)')
+    p.add_argument('--no-model', action='store_true',
+                   help='no trained model: the first scan is located in the mesh (mesh-mcl '
+                        'locate) and the map likelihood alone weighs the particles')
     p.add_argument('--config', help='YAML config (or ROS parameter file) on the defaults')
     p.add_argument('--set', nargs='*', default=[], metavar='SECTION.KEY=VALUE')
     p.set_defaults(func=run)
@@ -60,24 +66,32 @@ def run(args: argparse.Namespace) -> int:
     opts = DemoOptions(world=args.world, mesh=args.mesh, model=args.model, out=Path(args.out),
                        duration_s=args.duration, as_built=args.as_built, seed=args.seed,
                        quick=args.quick, cloud_rate_hz=args.cloud_rate, replay_rate=args.rate,
-                       domain_id=args.domain_id, oracle=args.oracle)
-    if not (opts.model or opts.mesh or opts.oracle) and not shipped_model(opts).is_file():
+                       domain_id=args.domain_id, oracle=args.oracle, no_model=args.no_model)
+    chosen = opts.model or opts.oracle or opts.no_model
+    if opts.mesh and not chosen:
+        print(f'[demo] --mesh without --model: localizing without a model ({NO_MODEL_HOW})',
+              file=sys.stderr, flush=True)
+        opts.no_model = True
+    elif not (chosen or opts.mesh) and not shipped_model(opts).is_file():
         print(NO_SHIPPED_MODEL.format(path=shipped_model(opts)), file=sys.stderr, flush=True)
-        opts.oracle = True
+        opts.no_model = True
     run_demo(opts, cfg)
     return 0
 
 
+#: How the demo localizes without a model.
+NO_MODEL_HOW = ('the first scan is located in the mesh by the single-scan search, the map '
+                'likelihood alone weighs the particles')
 #: Printed when the demo runs without --model and no trained model is shipped for the world.
 NO_SHIPPED_MODEL = '''
 [demo] ==========================================================================
 [demo] No shipped model {path}.
-[demo] Training one that localizes takes hours on a CPU (see README, "Training a
-[demo] model for your own building"). The demo now runs with the ground-truth
-[demo] ORACLE observation source instead: a MoG centred on the true position plus
-[demo] decoys. This checks the ROS node, the particle filter, the bag and the
-[demo] pictures -- NOT the learned model.
-[demo] Pass --model FILE to localize with a model you trained.
+[demo] Training one takes hours on a CPU (see README, "Training a model for your
+[demo] own building"). The demo now runs WITHOUT a model: the first scan is
+[demo] located in the mesh by brute force (as mesh-mcl locate does) and the map
+[demo] likelihood alone weighs the particles -- NOT the learned model.
+[demo] Pass --model FILE to localize with a model you trained, or --oracle to
+[demo] check the ROS plumbing with a ground-truth observation source.
 [demo] ==========================================================================
 '''
 
