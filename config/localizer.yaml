@@ -61,4 +61,4 @@
       # mesh, seconds to a minute a search)
       seed_filter: auto
       # search again after this many updates in a row without a converged estimate
-      seed_retry_updates: 30
+      seed_retry_updates: 10

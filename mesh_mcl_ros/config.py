@@ -748,8 +748,11 @@ class LocateConfig:
     #: Search again (and reseed) after this many updates in a row without a converged
     #: estimate or with the map term left out (a converged cloud that the scans no longer
     #: fit, ``filter.map_min_inliers``); 0: only at (re-)initialisation. Without a model
-    #: nothing else brings a lost filter back.
-    seed_retry_updates: int = 30
+    #: nothing else brings a lost filter back: in the light as-built apartment (evaluation
+    #: seed 2, filter seeds 3-5) a walk whose first scan put the cloud on a wrong place that
+    #: fits the scans now and then was found at step 41 with 10, never with 30
+    #: (model-free Continuous 0.918 -> 0.962; docs/studies/locate_seed).
+    seed_retry_updates: int = 10
 
 
 @dataclass

@@ -406,7 +406,8 @@ def seed_poses(result: LocateResult, cfg: Config) -> tuple[np.ndarray, np.ndarra
     hypothesis); weights ``exp(filter.map_weight * (score - best score))``: the beam score
     tempered as the filter tempers its own map term, so two storeys within a few nats share
     the particles (an ambiguous answer stays a hedge) while a hypothesis 100 nats worse gets
-    0.7 % of them."""
+    0.7 % of them. (Spreading half of the particles equally over the hypotheses instead
+    changed nothing: model-free Continuous 0.962 -> 0.959, docs/studies/locate_seed.)"""
     hyps = [h for h in result.hypotheses if h.accepted] or list(result.hypotheses)
     if not hyps:
         raise InputError('no hypothesis to seed the filter from')

@@ -14,8 +14,9 @@ queries and filter seeds --
 Every seeded variant searches again after ``locate.seed_retry_updates`` steps in a row
 without a converged estimate (``evaluation.mcl_runs.run_mode``, as the localizer does).
 
-usage: seed_study.py WORLD MODEL|none QSEED FSEEDS [LEVEL] [VARIANTS]
-VARIANTS: comma-separated names above (default: all that the MODEL argument allows).
+usage: seed_study.py WORLD MODEL|none QSEED FSEEDS [LEVEL] [VARIANTS] [OVERRIDES]
+VARIANTS: comma-separated names above (default, or empty: all that the MODEL argument
+allows); OVERRIDES: comma-separated config settings (``locate.seed_retry_updates=10``).
 QSEED 1 and FSEEDS 1 are the queries and filter draws of ``mesh-mcl evaluate --seed 1``.
 Run from the repository root with the venv's python. Each scan is located once (the search
 does not depend on the filter seed) and the result reused by every variant."""
@@ -37,11 +38,13 @@ from mesh_mcl_ros.locate import locate, seed_poses  # noqa: E402
 world, model, qseed = sys.argv[1], sys.argv[2], int(sys.argv[3])
 fseeds = [int(s) for s in sys.argv[4].split(',')]
 level = sys.argv[5] if len(sys.argv) > 5 else 'light'
-wanted = sys.argv[6].split(',') if len(sys.argv) > 6 else None
+wanted = sys.argv[6].split(',') if len(sys.argv) > 6 and sys.argv[6] else None
+overrides = sys.argv[7].split(',') if len(sys.argv) > 7 else []
 cfg, mb, seqs = queries(world, qseed, level)
+cfg.override(overrides)
 
 # located scans, kept between runs (the search does not depend on the filter or variant)
-CACHE = Path.home() / 'runs' / f'locate_cache_{world}_{qseed}_{level}.pkl'
+CACHE = Path.home() / 'runs' / f'locate_results_{world}_{qseed}_{level}.pkl'
 cache = pickle.loads(CACHE.read_bytes()) if CACHE.exists() else {}
 found, seconds, counted = {}, {}, set()
 
@@ -55,11 +58,12 @@ def seeder_for(model=None):
             t0 = time.time()
             res = locate(points, mb.mesh_map, cfg, model=model, seed=0)
             truth = seq_truth[key[1:]]
-            cache[key] = (seed_poses(res, cfg), time.time() - t0,
+            cache[key] = (res, time.time() - t0,
                           float(np.linalg.norm(res.best.pose[:3] - truth[:3])))
             CACHE.parent.mkdir(parents=True, exist_ok=True)
             CACHE.write_bytes(pickle.dumps(cache))
-        seed, sec, err = cache[key]
+        res, sec, err = cache[key]
+        seed = seed_poses(res, cfg)
         if key not in counted:
             counted.add(key)
             seconds.setdefault(kind, []).append(sec)
