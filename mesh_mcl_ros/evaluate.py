@@ -27,7 +27,8 @@ import numpy as np
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.errors import ConfigError
 from mesh_mcl_ros.evaluation.mcl_runs import ModeRun, run_mode
-from mesh_mcl_ros.evaluation.methods import Method, make_methods, predict_all
+from mesh_mcl_ros.evaluation.methods import (Method, make_methods, no_predictions,
+                                             predict_all)
 from mesh_mcl_ros.evaluation.place_recognition import place_errors, query_positions
 from mesh_mcl_ros.evaluation.recovery import RecoveryRun, plan_trials, run_recovery
 from mesh_mcl_ros.evaluation.sequences import QuerySequence, storey_of, storeys
@@ -134,27 +135,36 @@ def snapshot_plan(sequences: list[QuerySequence], floor_heights: np.ndarray, cfg
 
 def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str, Any],
              cfg: Config, seed: int | None = None, missing: Mapping[str, str] | None = None,
-             meta: Mapping[str, Any] | None = None, progress: bool = True
-             ) -> EvaluationResult:
+             meta: Mapping[str, Any] | None = None, progress: bool = True,
+             search: Method | None = None) -> EvaluationResult:
     """Run place recognition, MCL Continuous / Reinit and recovery for every source.
 
     map_building: ``mesh.Building`` of the map (filter initialisation = its pose sampler,
     storeys, floor points); sequences: query sequences; sources: ``{method: source}``;
     seed: evaluation seed (default ``eval.seed``), identical streams for every method;
-    missing: ``{method: reason}`` of methods not evaluated (listed in ``meta.missing``).
+    missing: ``{method: reason}`` of methods not evaluated (listed in ``meta.missing``);
+    search: None, or a method without a source that seeds the filter
+    (``evaluation.methods.search_method``, ``mesh-mcl evaluate --locate``): it has no MoG, so
+    no place-recognition row and no paper-filter row -- map-mode MCL and recovery only
+    (``<name>+map``), and ``meta.search`` (searches, seconds, how often the searched scan's
+    best hypothesis was right).
     """
     t0 = time.perf_counter()
     ev = cfg.eval
     seed = ev.seed if seed is None else seed
-    if not sources:
+    if not sources and search is None:
         raise ConfigError('no observation source to evaluate; give at least one method')
+    if search is not None and not cfg.filter.map_likelihood:
+        raise ConfigError(f'the {search.name} method weighs by the map likelihood alone; '
+                          'it needs filter.map_likelihood=true')
     if min(len(s) for s in sequences) < ev.reinit_every:
         raise ConfigError(f'sequences need at least eval.reinit_every={ev.reinit_every} steps '
                           'for the Reinit mode; raise eval.steps_per_trajectory')
     methods = make_methods(sources)
     sampler = map_building.sampler.sample
     heights = storeys(map_building)
-    snap_method = next((m for m in SNAPSHOT_PREFERENCE if m in sources), methods[0].name)
+    snap_method = next((m for m in SNAPSHOT_PREFERENCE if m in sources),
+                       methods[0].name if methods else search.name + MAP_SUFFIX)
     snap_plan = snapshot_plan(sequences, heights, cfg)
     snap_steps: dict[int, list[int]] = {}
     for s, steps in snap_plan.values():
@@ -192,6 +202,21 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
                  float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())),
                  f', map mode {float(np.mean(map_cont[name + MAP_SUFFIX].all_errors())):.2f} m'
                  if name + MAP_SUFFIX in map_cont else '')
+    if search is not None:
+        key, mesh_map, preds = search.name + MAP_SUFFIX, map_building.mesh_map, \
+            no_predictions(sequences)
+        map_cont[key] = run_mode(search, preds, sequences, cfg, sampler, seed, None,
+                                 snap_steps if key == snap_method else None, progress,
+                                 mesh_map)
+        map_reinit[key] = run_mode(search, preds, sequences, cfg, sampler, seed,
+                                   ev.reinit_every, progress=progress, mesh_map=mesh_map)
+        map_recovery[key] = {
+            label: run_recovery(search, preds, sequences, trials, cfg, sampler, seed, k,
+                                progress, mesh_map)
+            for label, k in (('with_injection', cfg.filter.inject_k),
+                             ('without_injection', 0))}
+        log.info('%s: map mode continuous %.2f m', search.name,
+                 float(np.mean(map_cont[key].all_errors())))
     cont.update(map_cont)
     reinit.update(map_reinit)
     recovery.update(map_recovery)
@@ -199,7 +224,7 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
     names = [m.name for m in methods]
     info = {
         'seed': seed,
-        'methods': names,
+        'methods': names + ([search.name] if search is not None else []),
         'missing': dict(missing or {}),
         'num_trajectories': len(sequences),
         'steps_per_trajectory': [len(s) for s in sequences],
@@ -219,6 +244,8 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         'scancontext_heading': bool(ev.scancontext_heading),
         'elapsed_s': round(time.perf_counter() - t0, 2),
     }
+    if search is not None and hasattr(search.seeder, 'summary'):
+        info['search'] = search.seeder.summary(sequences)
     info.update(meta or {})
     return EvaluationResult(names, list(ev.recall_radii_m), pr, betas, cont, reinit, recovery,
                             query_positions(sequences), sequences, snap_method, snap_plan,

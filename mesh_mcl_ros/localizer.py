@@ -390,8 +390,7 @@ class Localizer:
         self.counters.updates += 1
         # lost: no converged estimate, or a converged cloud the scans no longer fit (the map
         # term left out, filter.map_min_inliers)
-        fits = self.filter.map_used or self.filter.map_model is None
-        self._unconverged = 0 if estimate.converged and fits else self._unconverged + 1
+        self._unconverged = self._unconverged + 1 if self.filter.lost(estimate) else 0
         retry = self.config.locate.seed_retry_updates
         if self.locator is not None and retry > 0 and self._unconverged >= retry:
             self._seed_pending = True

@@ -50,6 +50,28 @@ def test_page_has_paper_and_our_rows(tmp_path):
             'Transformer Decoder w/ Confidence Pred. 1.00 / 0.20') in text
 
 
+def test_the_model_free_search_gets_its_map_row_and_summary_column(tmp_path):
+    """``mesh-mcl evaluate --locate``: a ``locate+map`` row in Table II, none in Table I,
+    its Continuous Recall@1 m in the summary's last column, its search figures below."""
+    d = _results(tmp_path)
+    r = json.loads((d / 'results.json').read_text())
+    row = dict(r['mcl']['continuous']['decoder_conf'], **{'recall@1': 0.88})
+    r['mcl']['continuous']['locate+map'] = row
+    r['mcl']['reinit']['locate+map'] = dict(row, **{'recall@1': 0.75})
+    r['meta']['search'] = {'searches': 71, 'failures': 0, 'median_s': 4.2, 'total_s': 300.0,
+                           'within_0.25m': 0.95, 'within_1m': 0.97}
+    (d / 'results.json').write_text(json.dumps(r))
+    out = tmp_path / 'page.md'
+    assert results_page.main(['--run', f'hall={d}', '--out', str(out)]) == 0
+    text = out.read_text()
+    assert ('| **ours (hall)** | Single-scan search, no model + map likelihood + registration '
+            '| 0.90 / 0.90 | 0.80 / 0.80 | 0.88 / 0.75 |') in text
+    table1 = text.split('### Table I')[1].split('### Table II')[0]
+    assert 'Single-scan search' not in table1
+    assert text.split('\n| hall | light |')[1].split('\n')[0].endswith('| 0.88 |')
+    assert '71 scans searched' in text and '4.2 s median a search' in text
+
+
 def test_missing_results_is_an_error(tmp_path, capsys):
     assert results_page.main(['--run', f'x={tmp_path}', '--out', str(tmp_path / 'p.md')]) == 1
     assert 'no results.json' in capsys.readouterr().err

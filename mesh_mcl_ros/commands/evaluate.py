@@ -2,7 +2,8 @@
 or a mesh.
 
     mesh-mcl evaluate --world NAME|--mesh FILE [--model FILE] [--model-conf FILE]
-                      [--diffusion FILE] [--as-built LEVEL] [--out DIR] [--quick] [--json]
+                      [--diffusion FILE] [--locate] [--as-built LEVEL] [--out DIR] [--quick]
+                      [--json]
                       [--seed S] [--steps N] [--trajectories N] [--set SECTION.KEY=VALUE ...]
 
 Every model file is assigned to the method its metadata names (``head`` diffusion ->
@@ -10,7 +11,10 @@ Every model file is assigned to the method its metadata names (``head`` diffusio
 ``--model-conf`` / ``--diffusion`` must hold that kind of model. ``random`` and ``scancontext``
 are built from the map. A method without a file is left out of the results and listed in
 ``meta.missing`` with the reason; without any model file only the baselines run (what
-ScanContext++ and random do in a building before a model is trained). With ``--json``
+ScanContext++ and random do in a building before a model is trained). ``--locate`` adds the
+model-free localizer (beyond the paper): every (re-)initialisation seeded by the whole-floor
+search of that scan (``mesh_mcl_ros.locate``), weighed by the map likelihood alone; map-mode
+MCL and recovery rows only, seconds to half a minute per search. With ``--json``
 stdout carries only the results object; logs and progress bars go to stderr.
 """
 
@@ -56,6 +60,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         'model file only the baselines (random, scancontext) run')
     p.add_argument('--model-conf', metavar='FILE', help='exported confidence decoder')
     p.add_argument('--diffusion', metavar='FILE', help='exported diffusion model')
+    p.add_argument('--locate', action='store_true',
+                   help='also evaluate the localizer without a model: the filter seeded by '
+                        'the single-scan search (mesh-mcl locate) of every (re-)initialising '
+                        'scan, weighed by the map likelihood alone (map-mode rows only; one '
+                        'search per Reinit segment: minutes to an hour)')
     p.add_argument('--as-built', metavar='LEVEL',
                    help='as-built variant of the query scans: none, light, heavy '
                         '(default eval.as_built_level)')
@@ -152,6 +161,9 @@ def run(args: argparse.Namespace) -> int:
     progress = True
     dataset = args.world or Path(args.mesh).stem
     files = assign_models(args.model, args.model_conf, args.diffusion)
+    if args.locate and not cfg.filter.map_likelihood:  # before any simulation
+        raise ConfigError('--locate weighs by the map likelihood alone; it needs '
+                          'filter.map_likelihood=true')
     if files:
         log.info('models: %s', files)
     else:
@@ -174,7 +186,13 @@ def run(args: argparse.Namespace) -> int:
             'quick': bool(args.quick), 'models': files, 'command': command,
             'mesh_fingerprint': map_building.mesh_map.fingerprint,
             'query_sensor': _query_sensor_meta(cfg), 'provenance': provenance(files)}
-    result = evaluate(map_building, sequences, sources, cfg, seed, missing, meta, progress)
+    search = None
+    if args.locate:
+        from mesh_mcl_ros.evaluation.methods import search_method
+
+        search = search_method(map_building.mesh_map, cfg)
+    result = evaluate(map_building, sequences, sources, cfg, seed, missing, meta, progress,
+                      search=search)
     results = result.to_json()
     if args.out:
         pngs = [] if args.no_plots else write_plots(args.out, result, map_building, cfg)
@@ -196,7 +214,7 @@ def command_line(args: argparse.Namespace) -> str:
         value = getattr(args, flag)
         if value is not None:
             parts += [f'--{flag.replace("_", "-")}', str(value)]
-    for flag in ('quick', 'json', 'no_plots'):
+    for flag in ('locate', 'quick', 'json', 'no_plots'):
         if getattr(args, flag):
             parts.append(f'--{flag.replace("_", "-")}')
     if args.set:

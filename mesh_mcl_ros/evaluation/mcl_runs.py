@@ -128,6 +128,40 @@ def step_inputs(seq: QuerySequence, t: int, fresh: bool) -> tuple[np.ndarray, fl
     return seq.deltas[t], float(seq.dt[t])
 
 
+class SeedRetry:
+    """The localizer's seeding rule for a method with a ``seeder``: the filter starts from the
+    search of the scan at every (re-)initialisation, and searches again after ``retry``
+    (``locate.seed_retry_updates``; 0: never) updates in a row that are lost
+    (``ParticleFilter.lost``: no converged estimate, or a converged cloud the scans no longer
+    fit). A failed search (the seeder returns None) leaves the particles; at an
+    initialisation the filter then starts from the uniform prior."""
+
+    def __init__(self, method: Method, retry: int) -> None:
+        self.seeder, self.retry, self.lost = method.seeder, int(retry), 0
+
+    def due(self) -> bool:
+        """Whether the next step searches again (the retry, not an initialisation)."""
+        return self.seeder is not None and self.retry > 0 and self.lost >= self.retry
+
+    def start(self, pf, points: np.ndarray, fresh: bool) -> bool:
+        """Before a step: seed ``pf`` from ``points`` when ``fresh`` (initialisation) or
+        :meth:`due`; without a seeder a fresh filter is re-initialised. Returns whether the
+        particles were replaced (the step then takes no motion)."""
+        if self.seeder is not None and (fresh or self.due()):
+            self.lost = 0
+            seed = self.seeder(points)
+            if seed is not None:
+                pf.seed(*seed)
+                return True
+        if fresh:
+            pf.initialize()
+        return fresh
+
+    def record(self, pf, est) -> None:
+        """After a step: count it when ``pf``'s estimate ``est`` is lost."""
+        self.lost = self.lost + 1 if pf.lost(est) else 0
+
+
 def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence], cfg: Config,
              init_sampler: InitSampler, seed: int, reinit_every: int | None,
              snapshot_sequences: dict[int, list[int]] | None = None,
@@ -140,7 +174,6 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
     ``MeshMap`` for ``filter.map_likelihood`` (the query scans are then weighed in it too).
     """
     stream = CONTINUOUS_STREAM if reinit_every is None else REINIT_STREAM
-    retry = cfg.locate.seed_retry_updates
     snapshot_sequences = snapshot_sequences or {}
     run = ModeRun([], [])
     mode = 'continuous' if reinit_every is None else 'reinit'
@@ -153,22 +186,15 @@ def run_mode(method: Method, preds: Predictions, sequences: list[QuerySequence],
             steps, errors, yaw_errors, snaps, estimates = [], [], [], [], []
             feedback = cfg.refine.recenter
             wanted = set(snapshot_sequences.get(s, ()))
-            unconverged = 0
+            seeding = SeedRetry(method, cfg.locate.seed_retry_updates)
             for t in range(len(seq)):
                 fresh = t == 0 or (reinit_every is not None and t % reinit_every == 0)
-                # a seeded method searches again after locate.seed_retry_updates steps in a
-                # row without a converged estimate or with the map term left out (a cloud
-                # no scan fits), as the localizer does
-                reseed = method.seeder is not None and retry > 0 and unconverged >= retry
-                if (fresh or reseed) and method.seeder is not None:
-                    pf.seed(*method.seeder(seq.scans[t]))
-                    unconverged = 0
-                elif fresh and t > 0:  # the constructor initialised it for t = 0
-                    pf.initialize()
-                delta, dt = step_inputs(seq, t, fresh or reseed)
+                # the constructor initialised the filter for t = 0
+                replaced = seeding.start(pf, seq.scans[t], fresh and (
+                    t > 0 or method.seeder is not None))
+                delta, dt = step_inputs(seq, t, fresh or replaced)
                 est = pf.step(delta, dt, preds.mogs[s][t], seq.scans[t])
-                unconverged = 0 if est.converged and (pf.map_used or pf.map_model is None) \
-                    else unconverged + 1
+                seeding.record(pf, est)
                 step = t + 1
                 scored = reinit_every is None or step % reinit_every == 0
                 # with refine.recenter the registration feeds the filter: run it every step

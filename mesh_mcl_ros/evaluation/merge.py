@@ -106,4 +106,6 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
     # what the code did before the key existed (``results_page.regenerate_commands``)
     meta['call_keys'] = _call_keys(mb) + _call_keys(me)
     meta['elapsed_s'] = float(mb.get('elapsed_s', 0.0)) + float(me.get('elapsed_s', 0.0))
+    if 'search' in me and 'search' not in mb:  # the --locate call's own figures
+        meta['search'] = me['search']
     return out

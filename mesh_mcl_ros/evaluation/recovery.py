@@ -6,7 +6,9 @@ estimate is within ``eval.recovery_radius_m`` of the truth and stays there to th
 budget (``metrics.steps_to_recover``: a one-off lucky estimate does not count), with
 hypothesis injection (``filter.inject_k`` MoG means replace random particle
 positions after resampling) and without it (``inject_k = 0``: standard MCL, which can escape
-only through motion noise).
+only through motion noise). A method without a MoG that seeds the filter from a single-scan
+search (``evaluate --locate``) has nothing to inject: "with injection" it searches again
+after ``locate.seed_retry_updates`` lost updates, "without" it does not.
 
 The wrong pose is "the same spot on another storey" when the map has one (self-similar
 buildings: the particles' heading then fits the wrong mode too, so the collapsed particles
@@ -22,7 +24,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.evaluation.mcl_runs import InitSampler, make_filter, step_inputs
+from mesh_mcl_ros.evaluation.mcl_runs import InitSampler, SeedRetry, make_filter, step_inputs
 from mesh_mcl_ros.evaluation.methods import Method, Predictions
 from mesh_mcl_ros.evaluation.sequences import QuerySequence
 from mesh_mcl_ros.metrics import steps_to_recover
@@ -112,6 +114,9 @@ def run_recovery(method: Method, preds: Predictions, sequences: list[QuerySequen
     """Run every trial for ``method`` with ``filter.inject_k = inject_k`` (``mesh_map``: see
     ``run_mode``)."""
     radius = cfg.eval.recovery_radius_m
+    # a seeded method (no MoG to inject) recovers by searching again: with injection its
+    # retry rule is on (locate.seed_retry_updates), without it off
+    retry = cfg.locate.seed_retry_updates if inject_k > 0 else 0
     out: list[int | None] = []
     label = f'recovery {method.name} k={inject_k}'
     for i, trial in enumerate(tqdm(trials, desc=label, unit='trial', disable=not progress)):
@@ -119,11 +124,14 @@ def run_recovery(method: Method, preds: Predictions, sequences: list[QuerySequen
         rng = np.random.default_rng([seed, RECOVERY_STREAM, i])
         pf = make_filter(method, cfg, init_sampler, rng, mesh_map, inject_k=inject_k)
         collapse(pf, trial, seq.truth[trial.start], cfg.eval.recovery_jitter_m, rng)
+        seeding = SeedRetry(method, retry)
         errors = np.empty(trial.budget)
         for k in range(trial.budget):
             t = trial.start + k
-            delta, dt = step_inputs(seq, t, fresh=k == 0)
+            replaced = seeding.start(pf, seq.scans[t], fresh=False)
+            delta, dt = step_inputs(seq, t, fresh=k == 0 or replaced)
             est = pf.step(delta, dt, preds.mogs[trial.sequence][t], seq.scans[t])
+            seeding.record(pf, est)
             errors[k] = np.linalg.norm(np.asarray(est.position, float) - seq.truth[t, :3])
         recovered = steps_to_recover(errors, radius)
         out.append(recovered)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.evaluation.methods import METHOD_LABELS
+from mesh_mcl_ros.evaluation.methods import METHOD_LABELS, SEARCH_METHOD
 from mesh_mcl_ros.evaluation.sequences import storey_of, storeys
 from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY
 
@@ -122,6 +122,20 @@ def recovery_table(recovery: dict[str, dict[str, dict]], dataset: str) -> str:
     return '\n'.join(lines)
 
 
+def search_lines(search: dict | None) -> list[str]:
+    """The paragraph on the single-scan search's own figures (``meta.search``), if it ran."""
+    if not search:
+        return []
+    med = search.get('median_s')
+    return [f'{_label(SEARCH_METHOD)}: {search["searches"]} scans searched (every '
+            f'(re-)initialisation, and again after `locate.seed_retry_updates` lost updates), '
+            f'{search["failures"]} failed, {"?" if med is None else f"{med:.1f}"} s median a '
+            f'search; the best hypothesis of the searched scan within 0.25 m of the truth for '
+            f'{_fmt(search.get("within_0.25m"))} of them, within 1 m for '
+            f'{_fmt(search.get("within_1m"))}. It has no MoG: no place-recognition row (a '
+            "search per query would take hours) and no row with the paper's filter.", '']
+
+
 def tables_markdown(results: dict[str, Any], dataset: str) -> str:
     """The whole tables.md text for a results object (``EvaluationResult.to_json()``)."""
     meta = results.get('meta', {})
@@ -138,6 +152,7 @@ def tables_markdown(results: dict[str, Any], dataset: str) -> str:
         '*Continuous*: initialised once, scored every step. *Reinit*: re-initialised every '
         f'{meta.get("reinit_every", 10)} steps, scored at the last step of each segment.', '',
         mcl_table(results['mcl']['continuous'], results['mcl']['reinit'], dataset), '',
+        *search_lines(meta.get('search')),
         '## Recovery from mode collapse', '',
         f'All particles forced onto a wrong pose; recovered = the estimate gets within '
         f'{rec.get("radius_m", "?")} m and stays there to the end of the '
@@ -199,13 +214,15 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
     spacing = cfg.floors.grid_spacing_m
     height = cfg.poses.height_mean_m
     names = []
-    fig5 = next((m for m in FIG5_PREFERENCE if m in result.methods), result.methods[0])
-    ids = storey_of(result.queries, heights, height)
-    eval_plots.plot_beta_error_map(
-        out / f'beta_error_{fig5}.png', mesh, building.floor_points, heights, result.queries,
-        ids, result.place_errors[fig5], result.betas[fig5], _label(fig5),
-        cfg.eval.plot_error_max_m, spacing)
-    names.append(f'beta_error_{fig5}.png')
+    fig5 = next((m for m in FIG5_PREFERENCE if m in result.methods),
+                result.methods[0] if result.methods else None)
+    if fig5 is not None:  # a single-scan search alone has no place-recognition row
+        ids = storey_of(result.queries, heights, height)
+        eval_plots.plot_beta_error_map(
+            out / f'beta_error_{fig5}.png', mesh, building.floor_points, heights,
+            result.queries, ids, result.place_errors[fig5], result.betas[fig5], _label(fig5),
+            cfg.eval.plot_error_max_m, spacing)
+        names.append(f'beta_error_{fig5}.png')
     snaps = result.continuous[result.snapshot_method].snapshots
     for j, (s, steps) in sorted(result.snapshot_plan.items()):
         shots = [shot for shot in snaps.get(s, []) if shot.step in steps]
@@ -231,12 +248,14 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
 
 def walk_errors(result) -> dict[str, list]:
     """``{method: [(steps, errors, wrong_storey) per walk]}`` of the Continuous runs of the
-    snapshot method and its map-mode row (``plots.eval_plots.plot_walk_errors``); empty
-    when the runs kept no estimates. Storeys as in the ``right_storey`` column
-    (``result.floor_heights``, ``result.sensor_height_m``)."""
+    snapshot method, its map-mode row and the single-scan search's
+    (``plots.eval_plots.plot_walk_errors``); empty when the runs kept no estimates. Storeys
+    as in the ``right_storey`` column (``result.floor_heights``,
+    ``result.sensor_height_m``)."""
     h = result.floor_heights
     out = {}
-    for m in (result.snapshot_method, f'{result.snapshot_method}+map'):
+    snap = result.snapshot_method.removesuffix('+map')
+    for m in dict.fromkeys((snap, f'{snap}+map', f'{SEARCH_METHOD}+map')):
         run = result.continuous.get(m)
         if run is None or len(run.estimates) != len(run.errors):
             continue

@@ -21,16 +21,19 @@ import shlex
 import sys
 
 from mesh_mcl_ros.evaluation.merge import MergeError, merge_results
+from mesh_mcl_ros.evaluation.report import search_lines
 from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY
 
 #: The paper's dataset for each benchmark world (``worlds.WORLDS``).
 PAPER_DATASET = {'hall': 'Hilti', 'apartment': 'Apartment', 'stairwell': 'Stairwell',
                  'site': 'Aesch'}
-#: Model rows in the order of the paper's tables.
-METHOD_ORDER = ('random', 'scancontext', 'diffusion', 'decoder', 'decoder_conf')
+#: Model rows in the order of the paper's tables, then ours beyond the paper (``locate``:
+#: ``mesh-mcl evaluate --locate``, the filter seeded by the single-scan search, no model).
+METHOD_ORDER = ('random', 'scancontext', 'diffusion', 'decoder', 'decoder_conf', 'locate')
 METHOD_NAMES = {'random': 'Random', 'scancontext': 'ScanContext++', 'diffusion': 'Diffusion',
                 'decoder': 'Transformer Decoder',
-                'decoder_conf': 'Transformer Decoder w/ Confidence Pred.'}
+                'decoder_conf': 'Transformer Decoder w/ Confidence Pred.',
+                'locate': 'Single-scan search, no model'}
 #: Paper Table I (place recognition): Recall@4, @2, @1, @0.5 m, mean error (m).
 PAPER_TABLE1 = {
     'Hilti': {'random': (0.13, 0.03, 0.00, 0.00, 9.19),
@@ -97,11 +100,12 @@ BARS_AS_BUILT = 'light'
 def summary(runs: dict[str, dict]) -> list[str]:
     """The headline table: the confidence decoder's MCL Continuous Recall@1 m per world, with
     the paper's filter and in map mode, next to the bar, the paper and the other learned /
-    hand-crafted methods (the ablation: diffusion head, decoder without the gate)."""
+    hand-crafted methods (the ablation: diffusion head, decoder without the gate), and the
+    localizer without a model (``--locate``: seeded by the single-scan search, map mode)."""
     out = ['| world | as-built | paper filter | map mode + registration | bar | paper (dataset) | '
            'ScanContext++ / Diffusion / Decoder (paper filter) | '
-           'right storey (paper filter / map) |',
-           '|---|---|---:|---:|---:|---:|---:|---:|']
+           'right storey (paper filter / map) | no model: search + map |',
+           '|---|---|---:|---:|---:|---:|---:|---:|---:|']
     for name, r in runs.items():
         # a mesh run (an IFC) has no world: its row name's first word names the building
         world = r['meta'].get('world') or name.split(',')[0].split(' (')[0]
@@ -117,7 +121,8 @@ def summary(runs: dict[str, dict]) -> list[str]:
                    f'{get("decoder_conf+map")} | {_f(bar)} | '
                    + (f'{_f(paper[2][0])} ({dataset})' if paper else '–')
                    + f' | {get("scancontext")} / {get("diffusion")} / {get("decoder")} | '
-                   + f'{storey("decoder_conf")} / {storey("decoder_conf+map")} |')
+                   + f'{storey("decoder_conf")} / {storey("decoder_conf+map")} | '
+                   + f'{get("locate+map")} |')
     return out
 
 
@@ -265,6 +270,8 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
                         f'{v["with_injection"]["recovered_fraction"]:.2f}'
                         f' / {v["without_injection"]["recovered_fraction"]:.2f}'
                         for m, v in ((m, rec[m]) for m in _ordered(rec)))]
+        if meta.get('search'):
+            out += [''] + search_lines(meta['search'])[:1]
         if name in links:
             out += ['', links[name]]
         out.append('')

@@ -318,6 +318,13 @@ class ParticleFilter:
         self.particles[out] = poses[moved]
         return out
 
+    def lost(self, est: Estimate) -> bool:
+        """Whether this filter's last estimate ``est`` counts as lost for a localizer seeded
+        by a single-scan search (``locate.seed_retry_updates``): no converged cloud, or a
+        converged one that the scan no longer fits (map mode left the map term out,
+        ``filter.map_min_inliers``)."""
+        return not (est.converged and (self.map_used or self.map_model is None))
+
     def estimate(self) -> Estimate:
         """DBSCAN estimate of the current particle set (``filter.estimate``)."""
         est = estimate_pose(self.particles, self.cfg, self.n_eff)
