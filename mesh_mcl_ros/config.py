@@ -21,6 +21,8 @@ from mesh_mcl_ros.errors import ConfigError
 
 #: Bumped whenever a field is renamed or its meaning changes; stored in exported models.
 SCHEMA_VERSION = 1
+#: The models shipped with the package: ``assets/<world>.pt`` (the demo's, the benchmarks').
+ASSETS_DIR = Path(__file__).resolve().parent / 'assets'
 
 
 @dataclass

@@ -66,7 +66,7 @@ class Scene:
     simulate_noisy: Callable[..., tuple[np.ndarray, np.ndarray]] | None = None
     #: Number of cluttered variants ``simulate_noisy`` knows (``train.clutter_variants``).
     num_variants: int = 0
-    #: The map's wall-direction histogram (``mesh.walls``), for the heading search.
+    #: The map's wall-direction histogram (``walls``), for the heading search.
     wall_histogram: np.ndarray | None = None
     #: ``MeshMap.legacy_fingerprint``: checkpoints written before the order-independent
     #: fingerprint carry it (``--resume`` accepts both).
@@ -98,7 +98,7 @@ class BuildingSource:
 
         import dataclasses
 
-        from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+        from mesh_mcl_ros.walls import mesh_wall_histogram
 
         building = Building.from_mesh(self.mesh, self.cfg)
         pattern = get_pattern(self.cfg.sensor)

@@ -48,7 +48,7 @@ from typing import Any, Callable, Iterator, Optional, TYPE_CHECKING
 import numpy as np
 
 from mesh_mcl_ros import geometry
-from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.config import ASSETS_DIR, Config
 from mesh_mcl_ros.errors import InputError, ModelFileError
 from mesh_mcl_ros.metrics import yaw_errors_deg
 from mesh_mcl_ros.model.mog import MoG
@@ -63,8 +63,6 @@ log = logging.getLogger(__name__)
 #: ``--seed`` varies the walk, the noise and the as-built variant, never the map).
 DEFAULT_WORLD = 'apartment'
 WORLD_SEED = 0
-#: Shipped models: ``assets/<world>.pt``.
-ASSETS_DIR = Path(__file__).resolve().parent / 'assets'
 #: Walk length, seconds: the full demo and ``--quick`` (the test).
 DURATION_S = 60.0
 QUICK_DURATION_S = 25.0
@@ -264,7 +262,7 @@ def simulate_walk_bag(scene: DemoScene, cfg: Config, path: Path, duration_s: flo
     """Stage 3: a walk planned and ray-cast in the as-built world, as an mcap bag.
 
     The same topics, frames and message layout as ``mesh-mcl simulate-bag`` (whose helpers
-    :func:`~mesh_mcl_ros.commands.simulate_bag.xt32_cloud` and ``body_twist`` do the work):
+    :func:`~mesh_mcl_ros.ros.sim_clouds.xt32_cloud` and ``body_twist`` do the work):
     ``/points`` (full XT32 pattern, ``cloud_rate_hz``), ``/odom`` (drifting, from the
     identity) and ``/ground_truth`` (base in map) at ``odom_rate_hz``. ``path`` is replaced.
     """

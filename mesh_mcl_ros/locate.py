@@ -50,7 +50,7 @@ from mesh_mcl_ros.errors import ConfigError, InputError
 from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.lidar.preprocess import preprocess
 from mesh_mcl_ros.mesh.floors import extract_floors
-from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+from mesh_mcl_ros.walls import mesh_wall_histogram
 from mesh_mcl_ros.model.heading import heading_candidates, scan_normals, scan_wall_histogram
 from mesh_mcl_ros.refine.registration import register, Registration
 

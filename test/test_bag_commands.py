@@ -95,7 +95,7 @@ def _tiny_config() -> Config:
 
 def _standing_bag(path, building, cfg: Config, seconds: float = 1.5):
     """Real hall scans from one pose, odometry standing still."""
-    from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
+    from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 
     rng = np.random.default_rng(0)
@@ -143,7 +143,7 @@ def test_localize_bag_cli_default_factory(tmp_path, capsys):
 def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
     """Odometry on a simulated clock (100 s ...) never covers clouds stamped in 2020: no
     update, so the command says why (counts and both time ranges) and exits non-zero."""
-    from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
+    from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 
     cfg = _tiny_config()

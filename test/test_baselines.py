@@ -280,7 +280,7 @@ def _export_tiny(path, mesh_map, confidence: bool):
     center = mesh_map.bounds.mean(axis=0)
     scale = float(np.ptp(mesh_map.bounds, axis=0).max() / 2)
     net.set_normalization(torch.as_tensor(center), scale)
-    from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+    from mesh_mcl_ros.walls import mesh_wall_histogram
 
     meta = build_metadata(cfg, mesh_map.fingerprint, 300.0, list(center), scale, None,
                           mesh_wall_histogram(mesh_map.vertices, mesh_map.faces))

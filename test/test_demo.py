@@ -140,7 +140,7 @@ def test_demo_runs_a_model_file_through_the_node(tmp_path):
     from mesh_mcl_ros.mesh import MeshMap
     from mesh_mcl_ros.worlds import build_world
 
-    from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+    from mesh_mcl_ros.walls import mesh_wall_histogram
 
     world = build_world(demo.DEFAULT_WORLD, demo.WORLD_SEED)
     fingerprint = MeshMap.from_trimesh(world).fingerprint

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mesh_mcl_ros import geometry
-from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
+from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
 from mesh_mcl_ros.config import Config, NoiseConfig
 from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 from mesh_mcl_ros.localizer import Localizer

@@ -142,7 +142,7 @@ def test_observation_model_predicts_a_mog(exported):
 
 
 def test_heading_model_runs_every_candidate_through_the_network(tmp_path):
-    from mesh_mcl_ros.mesh.walls import direction_histogram
+    from mesh_mcl_ros.walls import direction_histogram
     from mesh_mcl_ros.model.heading import canonicalize
 
     net, cfg = trained_like(heading='walls')

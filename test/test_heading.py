@@ -10,7 +10,7 @@ from mesh_mcl_ros.config import Config, HeadingConfig
 from mesh_mcl_ros.geometry import quat_from_yaw
 from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 from mesh_mcl_ros.mesh.scene import MeshMap
-from mesh_mcl_ros.mesh.walls import direction_histogram, mesh_wall_histogram, NUM_BINS
+from mesh_mcl_ros.walls import direction_histogram, mesh_wall_histogram, NUM_BINS
 from mesh_mcl_ros.model.heading import (auto_candidate_count, canonicalize,
                                         heading_candidates, scan_wall_histogram,
                                         uniform_headings, wrap)

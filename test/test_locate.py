@@ -13,14 +13,14 @@ from mesh_mcl_ros import geometry
 from mesh_mcl_ros.bench.locate import pcl_reference_pose, pose_error
 from mesh_mcl_ros.cli import main
 from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.demo import ASSETS_DIR
+from mesh_mcl_ros.config import ASSETS_DIR
 from mesh_mcl_ros.errors import ConfigError, InputError, NoFloorError
 from mesh_mcl_ros.lidar.scan_files import read_scan
 from mesh_mcl_ros.locate import Hypothesis, locate, LocateResult, seed_poses
 from mesh_mcl_ros.mesh.reconstruct import mesh_from_scan
 from mesh_mcl_ros.mesh.scene import MeshMap
 from mesh_mcl_ros.model.heading import correlate, equalize
-from mesh_mcl_ros.mesh.walls import NUM_BINS, smooth_circular
+from mesh_mcl_ros.walls import NUM_BINS, smooth_circular
 from meshes import l_room, scan_at
 
 #: A pose on the apartment's upper storey (x, y, z of the sensor, yaw): found by the search

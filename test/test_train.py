@@ -14,7 +14,7 @@ from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.data import make_batch, Scene, SimulatedScans
 from mesh_mcl_ros.errors import ConfigError, ModelFileError
 from mesh_mcl_ros.geometry import quat_from_yaw, rotation, yaw_of
-from mesh_mcl_ros.mesh.walls import direction_histogram
+from mesh_mcl_ros.walls import direction_histogram
 from mesh_mcl_ros.model.observation import ObservationModel
 from mesh_mcl_ros.train import (checkpoint_config, export_checkpoint, read_checkpoint,
                                 resume_changes, Trainer)

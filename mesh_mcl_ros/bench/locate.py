@@ -126,7 +126,7 @@ def _worlds() -> dict:
 
 
 def _simulated(n: int) -> dict:
-    from mesh_mcl_ros.demo import ASSETS_DIR
+    from mesh_mcl_ros.config import ASSETS_DIR
     from mesh_mcl_ros.locate import locate
     from mesh_mcl_ros.model.observation import ObservationModel
 

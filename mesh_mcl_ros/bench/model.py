@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from mesh_mcl_ros.bench.timing import median_ms
-from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.config import ASSETS_DIR, Config
 from mesh_mcl_ros.model import grouping
 from mesh_mcl_ros.model.export import build_metadata, export_model
 from mesh_mcl_ros.model.network import build_model, count_parameters
@@ -40,7 +40,7 @@ from mesh_mcl_ros.model.precision import autocast
 #: World the benchmark scan is simulated in.
 BENCH_WORLD = 'apartment'
 #: The shipped model measured when present.
-SHIPPED_MODEL = Path(__file__).resolve().parents[1] / 'assets' / 'apartment.pt'
+SHIPPED_MODEL = ASSETS_DIR / 'apartment.pt'
 
 
 def _building():
@@ -61,7 +61,7 @@ def _scan(building) -> np.ndarray:
 
 
 def _exported(cfg: Config, folder: Path, name: str, building) -> Path:
-    from mesh_mcl_ros.mesh.walls import mesh_wall_histogram
+    from mesh_mcl_ros.walls import mesh_wall_histogram
 
     torch.manual_seed(0)
     net = build_model(cfg.model)

@@ -86,41 +86,6 @@ def body_twist(stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return out
 
 
-def xt32_cloud(sim: object, pose: np.ndarray, stamp_s: float, rng: np.random.Generator,
-               walk: object = None):
-    """Ray-cast one revolution starting at LiDAR pose ``(7,)``: a packed XT32 PointCloud2
-    body with per-point time (column / columns of one revolution after ``stamp_s``) and ring.
-
-    With ``walk`` (a ``trajectories.Trajectory`` of LiDAR poses whose clock is ``stamp_s``'s)
-    the sensor moves during the sweep: every column is cast from the walk's pose at its own
-    time, and its points are in that pose's frame (motion distortion, as a real driver
-    reports it: at 1 m/s and 10 Hz the sweep smears by 10 cm)."""
-    from mesh_mcl_ros.ros.pointcloud2 import pack_xt32
-
-    pattern = sim.pattern
-    if walk is None:
-        r = sim.ranges(np.asarray(pose, float).reshape(1, 7), rng)[0]
-    else:
-        col_t = stamp_s + np.arange(pattern.columns) / (pattern.columns * pattern.rate_hz)
-        r = sim.sweep_ranges(pose_at(walk, col_t), rng)
-    hit = np.flatnonzero(np.isfinite(r))
-    points = r[hit, None] * pattern.directions[hit]
-    column = hit // pattern.channels
-    times = stamp_s + column / (pattern.columns * pattern.rate_hz)
-    return pack_xt32(points, times, hit % pattern.channels)
-
-
-def pose_at(walk: object, stamps_s: np.ndarray) -> np.ndarray:
-    """Poses ``(N, 7)`` of a trajectory at ``stamps_s`` ``(N,)`` (linear positions, slerp;
-    clamped at the ends)."""
-    from scipy.spatial.transform import Rotation, Slerp
-
-    t = np.clip(np.asarray(stamps_s, float), walk.stamps[0], walk.stamps[-1])
-    pos = np.stack([np.interp(t, walk.stamps, walk.poses[:, i]) for i in range(3)], axis=1)
-    rot = Slerp(walk.stamps, Rotation.from_quat(walk.poses[:, 3:]))(t)
-    return geometry.make_pose(pos, rot.as_quat())
-
-
 def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsic: np.ndarray,
                cloud_every: int, rng: np.random.Generator, tf: bool = False,
                desc: str = 'simulate-bag', motion: bool = True) -> tuple[int, int]:
@@ -135,13 +100,15 @@ def write_walk(bag: object, sim: object, walk: object, drifted: object, extrinsi
         cloud_every: one cloud every this many odometry stamps.
         rng: noise of the simulated scans.
         tf: also write ``/tf`` (odom -> base, base -> lidar).
-        motion: the sensor moves during each sweep (motion distortion, :func:`xt32_cloud`).
+        motion: the sensor moves during each sweep (motion distortion,
+            :func:`mesh_mcl_ros.ros.sim_clouds.xt32_cloud`).
 
     Returns:
         ``(number of clouds, first stamp in ns)``. Odometry starts at the identity; stamps
         start at :data:`SIM_START_NS`.
     """
     from mesh_mcl_ros.ros.bag_io import Topics
+    from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
 
     to_base = geometry.inverse(extrinsic)
     gt_base = geometry.compose(walk.poses, to_base)

@@ -47,7 +47,7 @@ def build_metadata(cfg: Config, mesh_fingerprint: str, volume_m3: float,
         scale: normalisation scale, metres.
         training: optional summary (epochs, steps, validation recall).
         wall_histogram: ``(180,)`` wall-direction histogram of the training mesh
-            (``mesh.walls``): what the run-time heading search of a heading-canonical model
+            (``walls``): what the run-time heading search of a heading-canonical model
             (``heading.mode`` walls / uniform) correlates scans with. A file without the
             ``heading`` entry is a sensor-frame model (the paper's, mode ``off``).
     """

@@ -7,7 +7,7 @@ into the map's yaw (``canonicalize``), and the yaw is searched at run time:
 1. the scan's wall directions: normals from a local PCA of each point's neighbours
    (``scipy.spatial.cKDTree``), kept where the neighbourhood is a plane (not a line along one
    LiDAR ring, not a corner) and the plane is near-vertical; their directions modulo 180
-   degrees go into the same smoothed histogram as the mesh's (:mod:`mesh_mcl_ros.mesh.walls`);
+   degrees go into the same smoothed histogram as the mesh's (:mod:`mesh_mcl_ros.walls`);
 2. the circular cross-correlation of the two histograms peaks at the shifts that align the
    scan's walls with the building's. The mesh histogram is first equalised
    (:func:`equalize`): every direction lobe is scaled to height 1, so that a wing whose walls
@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mesh_mcl_ros.config import HeadingConfig
-from mesh_mcl_ros.mesh.walls import direction_histogram, NUM_BINS
+from mesh_mcl_ros.walls import direction_histogram, NUM_BINS
 
 #: Equalisation of the mesh histogram (:func:`equalize`): half-width of the window of the
 #: running maximum, degrees, and the share of the highest lobe below which a lobe is noise.
@@ -143,7 +143,7 @@ def heading_candidates(points: np.ndarray, mesh_hist: np.ndarray | None,
 
     Args:
         points: ``(N, 3)`` scan, sensor frame, metres.
-        mesh_hist: the map's :func:`~mesh_mcl_ros.mesh.walls.mesh_wall_histogram` (None:
+        mesh_hist: the map's :func:`~mesh_mcl_ros.walls.mesh_wall_histogram` (None:
             the uniform fallback).
         search: the ``heading`` config (``mode`` ``uniform`` always uses the fallback).
 

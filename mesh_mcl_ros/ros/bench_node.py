@@ -34,7 +34,7 @@ from typing import Any, Callable
 import numpy as np
 
 from mesh_mcl_ros import geometry
-from mesh_mcl_ros.config import Config
+from mesh_mcl_ros.config import ASSETS_DIR, Config
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +54,6 @@ DROP_START_S = 10_000.0
 WAIT_S = 10.0
 #: Domain id of the benchmark's private DDS domain (per process: no cross-talk).
 DOMAIN_ID = 1 + os.getpid() % 200
-ASSETS = Path(__file__).resolve().parents[1] / 'assets'
 
 
 class _SyntheticSource:
@@ -71,7 +70,7 @@ class _SyntheticSource:
 
 
 def _source() -> tuple[Any, str]:
-    models = sorted(ASSETS.glob('*.pt')) if ASSETS.is_dir() else []
+    models = sorted(ASSETS_DIR.glob('*.pt')) if ASSETS_DIR.is_dir() else []
     if models:
         from mesh_mcl_ros.model import ObservationModel
 
@@ -81,7 +80,7 @@ def _source() -> tuple[Any, str]:
 
 def _clouds(cfg: Config, rng: np.random.Generator) -> tuple[list, Callable]:
     """Simulated full-pattern XT32 clouds and the building (its sampler, its mesh)."""
-    from mesh_mcl_ros.commands.simulate_bag import xt32_cloud
+    from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
     from mesh_mcl_ros.mesh import Building
     from mesh_mcl_ros.worlds import build_world
