@@ -159,6 +159,8 @@ def tables_markdown(results: dict[str, Any], dataset: str) -> str:
         f'{rec.get("budget_steps", "?")}-step budget ({rec.get("trials", "?")} trials; '
         f'injection k = {rec.get("inject_k", "?")}, in map mode `filter.map_inject_k`'
         + (' and the storey hedge' if (meta.get('map_inject_storeys') or 0) > 0 else '')
+        + ('; for the single-scan search, which has nothing to inject, a new search after '
+           '`locate.seed_retry_updates` lost updates' if meta.get('search') else '')
         + '; map-mode estimates without the registration). Steps: mean over the recovered '
         'trials only.', '',
         recovery_table(results['recovery'], dataset), '',
