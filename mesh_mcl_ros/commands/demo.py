@@ -98,6 +98,5 @@ NO_SHIPPED_MODEL = '''
 
 def shipped_model(opts: Any) -> Path:
     """Where the demo looks for the shipped model of ``opts.world`` (the default world)."""
-    from mesh_mcl_ros.config import ASSETS_DIR
-    from mesh_mcl_ros.demo import DEFAULT_WORLD
+    from mesh_mcl_ros.demo import ASSETS_DIR, DEFAULT_WORLD
     return ASSETS_DIR / f'{opts.world or DEFAULT_WORLD}.pt'
