@@ -231,7 +231,10 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
         for d in dirs:
             extra = json.loads((Path(d) / 'results.json').read_text())
             loaded[n] = merge_results(loaded[n], extra)
-    out += ['## Summary: MCL Continuous Recall@1 m of the confidence decoder', '']
+    out += ['## Summary: MCL Continuous Recall@1 m of the confidence decoder', '',
+            'The last column is the localizer without any model (`mesh-mcl evaluate '
+            '--locate`: every (re-)initialisation seeded by the single-scan search, the map '
+            'likelihood alone after it) on the same queries, where it was run.', '']
     out += summary(loaded)
     out.append('')
     if trains:
