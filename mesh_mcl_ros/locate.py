@@ -150,9 +150,26 @@ def check_config(cfg: Config) -> None:
         raise ConfigError('poses.height_max_m must be >= poses.height_min_m')
 
 
+#: Floor cells of the last few maps searched, by (mesh fingerprint, ``floors.*``,
+#: ``locate.grid_m``): a localizer searching again, or an evaluation searching every Reinit
+#: segment, extracts the floors once (1.2 s a search in the 9,100 m^3 site).
+_FLOOR_CELLS: dict[tuple, np.ndarray] = {}
+FLOOR_CELLS_CACHED = 4
+
+
 def floor_cells(mesh_map, cfg: Config) -> np.ndarray:
     """Standable floor points ``(P, 3)`` of ``mesh_map``, one per ``locate.grid_m`` cell and
-    storey (the first floor point of each)."""
+    storey (the first floor point of each); cached per mesh and settings (a copy is
+    returned)."""
+    key = (mesh_map.fingerprint, repr(cfg.floors), float(cfg.locate.grid_m))
+    if key not in _FLOOR_CELLS:
+        if len(_FLOOR_CELLS) >= FLOOR_CELLS_CACHED:
+            _FLOOR_CELLS.pop(next(iter(_FLOOR_CELLS)))
+        _FLOOR_CELLS[key] = _floor_cells(mesh_map, cfg)
+    return _FLOOR_CELLS[key].copy()
+
+
+def _floor_cells(mesh_map, cfg: Config) -> np.ndarray:
     floors = extract_floors(mesh_map, cfg.floors)
     if len(floors) == 0:
         raise InputError('the mesh has no standable floor (floors.*): nothing to search; for a '

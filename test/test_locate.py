@@ -12,8 +12,7 @@ import trimesh
 from mesh_mcl_ros import geometry
 from mesh_mcl_ros.bench.locate import pcl_reference_pose, pose_error
 from mesh_mcl_ros.cli import main
-from mesh_mcl_ros.config import Config
-from mesh_mcl_ros.config import ASSETS_DIR
+from mesh_mcl_ros.config import ASSETS_DIR, Config
 from mesh_mcl_ros.errors import ConfigError, InputError, NoFloorError
 from mesh_mcl_ros.lidar.scan_files import read_scan
 from mesh_mcl_ros.locate import Hypothesis, locate, LocateResult, seed_poses
@@ -109,6 +108,31 @@ def test_locate_in_an_l_room_and_its_config_errors():
     cfg.locate.grid_m = 0.25
     with pytest.raises(InputError):
         locate(np.full((100, 3), 50.0), mesh_map, cfg)      # nothing within 20 m
+
+
+def test_floor_cells_are_extracted_once_per_mesh_and_settings(monkeypatch):
+    """A localizer searching again (or an evaluation searching every Reinit segment) does
+    not extract the floors again; other settings or another mesh do."""
+    import mesh_mcl_ros.locate as loc
+
+    calls = []
+    real = loc.extract_floors
+    monkeypatch.setattr(loc, 'extract_floors', lambda m, c: calls.append(1) or real(m, c))
+    monkeypatch.setattr(loc, '_FLOOR_CELLS', {})
+    mesh_map = MeshMap(l_room().vertices, l_room().faces)
+    cfg = Config()
+    cfg.floors.check_normals = False
+    first = loc.floor_cells(mesh_map, cfg)
+    first[:] = 0.0                                   # a copy: the cache is untouched
+    again = loc.floor_cells(mesh_map, cfg)
+    assert len(calls) == 1 and np.all(again == loc._floor_cells(mesh_map, cfg))
+    assert len(again) > 100 and np.ptp(again[:, 0]) > 8.0    # the 10 m room, 0.25 m cells
+    cfg.locate.grid_m = 0.5
+    coarse = loc.floor_cells(mesh_map, cfg)
+    assert len(calls) == 3 and len(coarse) < len(again) / 3   # (one call by _floor_cells)
+    moved = l_room().apply_translation((20.0, 0.0, 0.0))
+    loc.floor_cells(MeshMap(moved.vertices, moved.faces), cfg)
+    assert len(calls) == 4
 
 
 def test_seed_poses_tempers_the_scores_and_prefers_registered_hypotheses():
