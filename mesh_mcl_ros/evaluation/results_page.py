@@ -21,6 +21,8 @@ import shlex
 import sys
 
 from mesh_mcl_ros.evaluation.merge import MergeError, merge_results
+from mesh_mcl_ros.evaluation.methods import METHOD_LABELS, METHOD_ORDER as PAPER_METHOD_ORDER
+from mesh_mcl_ros.evaluation.methods import SEARCH_METHOD
 from mesh_mcl_ros.evaluation.report import search_lines
 from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY
 
@@ -28,12 +30,10 @@ from mesh_mcl_ros.metrics import RIGHT_STOREY_KEY
 PAPER_DATASET = {'hall': 'Hilti', 'apartment': 'Apartment', 'stairwell': 'Stairwell',
                  'site': 'Aesch'}
 #: Model rows in the order of the paper's tables, then ours beyond the paper (``locate``:
-#: ``mesh-mcl evaluate --locate``, the filter seeded by the single-scan search, no model).
-METHOD_ORDER = ('random', 'scancontext', 'diffusion', 'decoder', 'decoder_conf', 'locate')
-METHOD_NAMES = {'random': 'Random', 'scancontext': 'ScanContext++', 'diffusion': 'Diffusion',
-                'decoder': 'Transformer Decoder',
-                'decoder_conf': 'Transformer Decoder w/ Confidence Pred.',
-                'locate': 'Single-scan search, no model'}
+#: ``mesh-mcl evaluate --locate``, the filter seeded by the single-scan search, no model);
+#: the names of the harness's tables.
+METHOD_ORDER = (*PAPER_METHOD_ORDER, SEARCH_METHOD)
+METHOD_NAMES = METHOD_LABELS
 #: Paper Table I (place recognition): Recall@4, @2, @1, @0.5 m, mean error (m).
 PAPER_TABLE1 = {
     'Hilti': {'random': (0.13, 0.03, 0.00, 0.00, 9.19),
