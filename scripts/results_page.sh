@@ -35,6 +35,13 @@ cd "$(dirname "$0")/.."
     --add "stairwell, before the size rule=docs/results/stairwell_diffusion" \
     --run "stairwell (identical storeys, cf7e114)=docs/results/stairwell_identical_storeys" \
     --run "stairwell (identical storeys, cf7e114), separate heads=docs/results/stairwell_separate" \
+    --current "hall, defaults of 2026-12-22 (retrained model, storey test, ScanContext++ heading)" \
+    --current "apartment, defaults of 2026-12-21 (storey test, ScanContext++ heading)" \
+    --current "apartment (heavy as-built), defaults of 2026-12-22 (storey test, ScanContext++ heading)" \
+    --current "stairwell, defaults of 2026-12-21 (retrained model, storey test, ScanContext++ heading)" \
+    --current "site" \
+    --current "site (heavy as-built)" \
+    --current "fzk_haus, defaults of 2026-12-22 (retrained model, storey test, ScanContext++ heading)" \
     --train "hall, decoder_conf, retrained 2026-12-22 (fp32, partly on shared cores)=docs/training/hall_v2/train_log.csv" \
     --train "hall, decoder_conf=docs/training/hall/train_log.csv" \
     --train "apartment, decoder_conf (shipped)=docs/training/apartment/train_log.csv" \

@@ -151,3 +151,32 @@ def test_runs_older_than_the_storey_hedge_regenerate_with_it_off():
     assert regenerate_commands(mixed) == [
         'mesh-mcl evaluate --world s',
         'mesh-mcl evaluate --world s --set filter.map_storey_test_beams=0 a=1']
+
+
+def test_current_runs_open_the_page_with_the_bar_verdict(tmp_path):
+    """``--current NAME``: where the project stands, in its own table before every run's,
+    with which filter meets the bar; the page's own command moves to its end."""
+    d = _results(tmp_path)
+    out = tmp_path / 'page.md'
+    assert results_page.main(['--run', f'hall={d}', '--run', f'hall, older={d}',
+                              '--current', 'hall', '--out', str(out)]) == 0
+    text = out.read_text()
+    stands = text.split('## Where it stands')[1].split('## Summary')[0]
+    # paper filter 0.61, map mode 0.97 against the hall's bar 0.95
+    assert '| hall | light | 0.61 | 0.97 | 0.95 |' in stands and stands.rstrip().endswith(
+        '| map mode |')
+    assert 'hall, older' not in stands and '| hall, older | light |' in text
+    assert text.index('## How this page was made') > text.index('## What these numbers')
+    assert results_page.bar_met({'decoder_conf': {'recall@1': 0.96},
+                                 'decoder_conf+map': {'recall@1': 0.97}}, 0.95) == 'both'
+    assert results_page.bar_met({'decoder_conf': {'recall@1': 0.5}}, 0.95) == 'neither'
+    assert results_page.bar_met({'decoder_conf': {'recall@1': 0.5}}, None) == '–'
+
+
+def test_current_must_name_a_run(tmp_path, capsys):
+    d = _results(tmp_path)
+    with pytest.raises(SystemExit):
+        results_page.main(['--run', f'hall={d}', '--current', 'site',
+                           '--out', str(tmp_path / 'p.md')])
+    assert "--current site: no --run named 'site'" in capsys.readouterr().err
+    assert not (tmp_path / 'p.md').exists()
