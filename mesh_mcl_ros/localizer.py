@@ -419,11 +419,12 @@ class Localizer:
         t0 = time.perf_counter()
         try:
             poses, weights = self.locator(points)
+            self.filter.seed(poses, weights)
         except InputError as exc:
             self.counters.seed_failures += 1
             self.log.warning(f'single-scan search at {stamp:.3f} s failed: {exc}')
             return
-        self.filter.seed(poses, weights)
+        # no motion step into the seeded particles: they stand for this scan's time
         self._last_odom = None
         self.counters.seeds += 1
         best = poses[int(np.argmax(weights))]
@@ -519,8 +520,11 @@ class Localizer:
         know its storey: with a mesh, the particles are then spread over every standable
         floor on the pose's vertical line, at the sensor height of the training poses
         (``poses.height_mean_m``) above it, with ``filter.init_sigma_z_m``; the scans pick
-        the storey."""
+        the storey. The pose replaces a pending single-scan search (``locator``): the search
+        runs again only if the filter stays lost for ``locate.seed_retry_updates``."""
         pose = np.asarray(pose_map_base, dtype=np.float64).reshape(7)
+        # the user's pose replaces a pending (or retried) single-scan search
+        self._seed_pending, self._unconverged = False, 0
         floors = self._floors_for_2d_pose(pose, covariance)
         if floors is not None:
             covariance = np.array(covariance, dtype=np.float64).reshape(6, 6)
@@ -579,7 +583,8 @@ class Localizer:
     # ------------------------------------------------------------------ internals
     def _due(self, stamp: float, odom: np.ndarray) -> bool:
         """Gate: True when this cloud should update the filter (counts the skips)."""
-        if self._force_update or self._last_stamp is None:
+        if self._force_update or self._last_stamp is None or self._last_odom is None:
+            # (no odometry to compare with: after a seed whose update then failed)
             return True
         node = self.config.node
         elapsed = stamp - self._last_stamp

@@ -296,3 +296,60 @@ def test_a_converged_cloud_the_scans_no_longer_fit_is_searched_again(room):
     # (no longer tracking) filter weighs with the map again
     assert used == [True, True, False, False, True]
     assert len(calls) == 2 and loc.counters.seeds == 2
+
+
+def test_a_users_initial_pose_replaces_the_pending_search(room):
+    """``initialpose`` (or ``initial_pose.set``) before the first cloud: the filter starts
+    at the user's pose, not at the single-scan search's (which the localizer without a model
+    would otherwise run on that cloud); a later ``reinitialize`` searches again."""
+    from mesh_mcl_ros.localizer import Localizer
+
+    truth = poses([[-3.0, 1.0, 0.7]], [0.4])
+    calls = []
+
+    def locator(points):
+        calls.append(len(points))
+        return poses([[3.0, -1.0, 0.7]], [0.0]), np.ones(1)      # a wrong place
+
+    cfg = _walk_config()
+    loc = Localizer(cfg, None, uniform_sampler, np.random.default_rng(7), mesh_map=room,
+                    locator=locator)
+    loc.set_initial_pose(truth[0], np.diag([0.05, 0.05, 0.0001, 1e-4, 1e-4, 0.01]))
+    rng = np.random.default_rng(8)
+    loc.add_odometry(0.0, geometry.IDENTITY.copy())
+    up = loc.process(0.0, scan_at(room, truth[0, :3], 0.4, rng))
+    assert calls == [] and loc.counters.seeds == 0
+    assert np.linalg.norm(up.estimate.position[:2] - truth[0, :2]) < 0.3
+    loc.reinitialize()
+    loc.add_odometry(1.0, geometry.IDENTITY.copy())
+    loc.process(1.0, scan_at(room, truth[0, :3], 0.4, rng))
+    assert len(calls) == 1 and loc.counters.seeds == 1
+
+
+def test_an_update_that_fails_after_a_seed_does_not_break_the_next_cloud(room):
+    """A retried search clears the odometry of the last update (no motion into seeded
+    particles); if that update then fails, the next cloud is still due and updates."""
+    from mesh_mcl_ros.errors import MeshMclError
+    from mesh_mcl_ros.localizer import Localizer
+
+    truth = poses([[-3.0, 1.0, 0.7]], [0.4])
+    cfg = _walk_config()
+    loc = Localizer(cfg, None, uniform_sampler, np.random.default_rng(9), mesh_map=room,
+                    locator=lambda points: (truth, np.ones(1)))
+    rng = np.random.default_rng(10)
+    loc.add_odometry(0.0, geometry.IDENTITY.copy())
+    loc.process(0.0, scan_at(room, truth[0, :3], 0.4, rng))         # a normal first update
+    loc._seed_pending = True        # what seed_retry_updates lost updates do: search again
+    step = loc._filter_step
+
+    def failing(*args):
+        raise MeshMclError('the observation failed')
+
+    loc._filter_step = failing
+    loc.add_odometry(1.0, geometry.IDENTITY.copy())
+    with pytest.raises(MeshMclError):
+        loc.process(1.0, scan_at(room, truth[0, :3], 0.4, rng))
+    loc._filter_step = step
+    loc.add_odometry(2.0, geometry.IDENTITY.copy())
+    up = loc.process(2.0, scan_at(room, truth[0, :3], 0.4, rng))
+    assert up is not None and np.linalg.norm(up.estimate.position[:2] - truth[0, :2]) < 0.3

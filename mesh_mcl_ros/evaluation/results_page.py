@@ -252,8 +252,9 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
                 'One row per world and as-built variant: the latest evaluation of its '
                 'latest model (MCL Continuous Recall@1 m of the confidence decoder; a row '
                 'name without a date ran with the defaults of its day, which its section '
-                "names; the bar is issue 13's, set for the light as-built). Every run, older "
-                'ones included, is in the next table; each has its own section below.', '']
+                "names; the bar is issue 13's, set for the light as-built, and judged on the "
+                'unrounded figure). Every run, older ones included, is in the next table; '
+                'each has its own section below.', '']
         out += summary({n: loaded[n] for n in current}, verdict=True)
         out.append('')
     out += ['## Summary: MCL Continuous Recall@1 m of the confidence decoder, every run', '',
