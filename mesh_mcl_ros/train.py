@@ -49,7 +49,7 @@ from tqdm import tqdm
 
 from mesh_mcl_ros.config import Config
 from mesh_mcl_ros.data import SceneSource, SimulatedScans, validation_batches
-from mesh_mcl_ros.errors import ConfigError, ModelFileError
+from mesh_mcl_ros.errors import ConfigError, InputError, ModelFileError
 from mesh_mcl_ros.geometry import yaw_of
 from mesh_mcl_ros.model.candidates import prune, run_candidates
 from mesh_mcl_ros.model.export import build_metadata, export_model
@@ -266,6 +266,13 @@ class Trainer:
     def _build(self) -> None:
         cfg = self.cfg
         self.scene = self.source.build()
+        if not self.scene.volume_m3 > 0:
+            # Eq. 3's uniform term is 1/V: refuse now, not after the scan cache is simulated
+            raise InputError(
+                f'the navigable volume of this mesh is {self.scene.volume_m3:g} m^3: no '
+                'standable floor column was found at the voxel centres (a floor narrower '
+                'than volume.voxel_m, or no floor at all; see mesh-mcl inspect); lower '
+                'volume.voxel_m or check floors.*')
         #: The config as given (``config.yaml``, checkpoint, export metadata); ``self.cfg``
         #: is the one this building trains with (the building-size rule applied, so a
         #: resumed run or one from ``config.yaml`` scales the same way, never twice).
@@ -310,14 +317,28 @@ class Trainer:
     def _checkpoint_path(self) -> Path:
         return self.out_dir / CHECKPOINT_NAME
 
-    def _save_checkpoint(self, next_epoch: int) -> None:
+    def _cuda_rng_states(self) -> list:
+        """Every rank's CUDA generator state, indexed by rank (a collective under DDP: all
+        ranks call it), or [] on the CPU."""
+        if self.device.type != 'cuda':
+            return []
+        mine = torch.cuda.get_rng_state(self.device)
+        if self.world == 1:
+            return [mine]
+        states = [None] * self.world
+        dist.all_gather_object(states, mine)
+        return states
+
+    def _save_checkpoint(self, next_epoch: int, cuda_rng: list | None = None) -> None:
         state = {
             'format': CHECKPOINT_FORMAT,
             'epoch': next_epoch,
             'model': self.net.state_dict(),
             'optimizer': self.optimizer.state_dict(),
             'torch_rng': torch.get_rng_state(),
-            'cuda_rng': torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            # per rank (each DDP rank's own generator; a resume with fewer GPUs restores
+            # those it has): _cuda_rng_states
+            'cuda_rng': self._cuda_rng_states() if cuda_rng is None else cuda_rng,
             'history': self.history,
             'confidence_on': self.confidence_on,
             'nll_ema': self.nll_ema if self.nll_ema is not None else float('nan'),
@@ -329,7 +350,10 @@ class Trainer:
         }
         path = self._checkpoint_path()
         tmp = path.with_name(path.name + '.tmp')
-        torch.save(state, tmp)
+        with tmp.open('wb') as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())   # on disk before it replaces the last good checkpoint
         os.replace(tmp, path)
 
     def _load_checkpoint(self) -> None:
@@ -355,8 +379,9 @@ class Trainer:
         self.net.load_state_dict(state['model'])
         self.optimizer.load_state_dict(state['optimizer'])
         torch.set_rng_state(state['torch_rng'])
-        if torch.cuda.is_available() and state['cuda_rng']:
-            torch.cuda.set_rng_state_all(state['cuda_rng'])
+        cuda_rng = cuda_rng_state(state['cuda_rng'], self.device, self.rank)
+        if cuda_rng is not None:
+            torch.cuda.set_rng_state(cuda_rng, self.device)
         self.history = list(state['history'])
         self.confidence_on = bool(state.get('confidence_on', False))
         ema = float(state.get('nll_ema', float('nan')))
@@ -450,12 +475,14 @@ class Trainer:
                        'confidence_loss': int(self.confidence_on), 'seconds': seconds,
                        'samples_per_s': tc.steps_per_epoch * tc.batch_size * self.world
                        / seconds}
+                last = epoch + 1 == tc.epochs
+                due = last or (epoch + 1) % max(tc.checkpoint_every, 1) == 0
+                cuda_rng = self._cuda_rng_states() if due else []   # every rank: collective
                 if lead:
                     row.update(self.validate(val))
                     self.history.append(row)
-                    last = epoch + 1 == tc.epochs
-                    if last or (epoch + 1) % max(tc.checkpoint_every, 1) == 0:
-                        self._save_checkpoint(epoch + 1)
+                    if due:
+                        self._save_checkpoint(epoch + 1, cuda_rng)
                     self._write_logs()
                     log.info('epoch %d: %s', epoch + 1,
                              ', '.join(f'{k} {v:.4g}' for k, v in row.items()))
@@ -656,6 +683,20 @@ class Trainer:
         return export_model(self.net.cpu(), path, self.metadata())
 
 
+def cuda_rng_state(saved, device: torch.device, rank: int = 0):
+    """The CUDA generator state for ``rank`` on ``device`` from a checkpoint's ``cuda_rng``
+    (a list indexed by rank; older checkpoints kept every visible device's, which on one
+    node is the same index); None on the CPU or when the checkpoint has none for it (the
+    generator then keeps its seed, with a warning: the resume is not exact)."""
+    if device.type != 'cuda' or saved is None or len(saved) == 0:
+        return None
+    if rank >= len(saved):
+        log.warning('the checkpoint has no CUDA generator state for rank %d; it keeps its '
+                    'seed, so this resume does not repeat the uninterrupted run exactly', rank)
+        return None
+    return saved[rank]
+
+
 def plot_learning_curve(history: list[dict], path: Path) -> None:
     """Loss and validation recall per epoch (matplotlib, Agg) -> PNG."""
     import matplotlib
@@ -671,7 +712,9 @@ def plot_learning_curve(history: list[dict], path: Path) -> None:
     for r in VAL_RADII_M:
         key = f'val_recall@{r:g}'
         if key in history[0]:
-            ax2.plot(epochs, [row[key] for row in history], marker='o', label=f'{r:g} m')
+            # rows of a run resumed with train.val_size=0 have no validation: gaps
+            ax2.plot(epochs, [row.get(key, math.nan) for row in history], marker='o',
+                     label=f'{r:g} m')
     ax2.set_xlabel('epoch')
     ax2.set_ylabel('validation recall (MAP)')
     ax2.set_ylim(0, 1)

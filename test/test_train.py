@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 
@@ -531,3 +532,57 @@ def test_a_georeferenced_mesh_is_flagged(caplog):
         assert warn_far_from_origin(np.array([2.6e6, 1.2e6, 400.0]))
     assert '0.25 m apart' in caplog.text
     assert not warn_far_from_origin(np.array([120.0, -40.0, 3.0]))
+
+
+def test_a_mesh_with_no_navigable_volume_is_refused_before_any_scan_is_simulated(tmp_path):
+    """V = 0 (no floor column at the voxel centres): Eq. 3's 1/V would fail at the first
+    confidence step, after the scan cache; refused at once, naming the setting."""
+    from mesh_mcl_ros.errors import InputError
+
+    class NoVolume(BoxRoomSource):
+        def build(self):
+            return dataclasses.replace(super().build(), volume_m3=0.0)
+
+    cfg = tiny_config(cache_size=16, clutter_variants=0, clutter_fraction=0.0)
+    with pytest.raises(InputError, match='volume.voxel_m'):
+        Trainer(cfg, tmp_path / 'run', NoVolume(), progress=False).run()
+    assert not (tmp_path / 'run').exists()
+
+
+def test_the_learning_curve_draws_a_run_resumed_without_validation(tmp_path):
+    """``--resume --set train.val_size=0`` (allowed on resume): the later rows have no
+    validation keys; the curve leaves gaps instead of failing after every epoch."""
+    from mesh_mcl_ros.train import plot_learning_curve
+
+    history = [{'epoch': 1, 'train_loss': 3.0, 'val_recall@1': 0.2, 'val_recall@2': 0.4},
+               {'epoch': 2, 'train_loss': 2.5}]
+    plot_learning_curve(history, tmp_path / 'curve.png')
+    assert (tmp_path / 'curve.png').stat().st_size > 1000
+
+
+def test_overwrite_removes_the_old_run_but_keeps_the_scan_cache(tmp_path):
+    """A run started with ``--overwrite`` and killed before its first checkpoint must not be
+    resumable as the old run."""
+    from mesh_mcl_ros.cached_data import CACHE_NAME
+    from mesh_mcl_ros.commands.train import clear_run
+
+    for name in ('checkpoint.pt', 'model.pt', 'train_log.csv', 'learning_curve.png',
+                 CACHE_NAME, 'config.yaml'):
+        (tmp_path / name).write_text('old')
+    removed = clear_run(tmp_path)
+    assert sorted(p.name for p in removed) == ['checkpoint.pt', 'learning_curve.png',
+                                               'model.pt', 'train_log.csv']
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([CACHE_NAME, 'config.yaml'])
+
+
+def test_the_cuda_generator_state_is_restored_per_rank():
+    import torch
+
+    from mesh_mcl_ros.train import cuda_rng_state
+
+    states = [torch.tensor([0], dtype=torch.uint8), torch.tensor([1], dtype=torch.uint8)]
+    assert cuda_rng_state(states, torch.device('cpu')) is None
+    assert cuda_rng_state([], torch.device('cuda', 0)) is None
+    assert cuda_rng_state(states, torch.device('cuda', 1), rank=1) is states[1]
+    # a resume on more ranks than the checkpoint saved: that rank keeps its seed
+    assert cuda_rng_state(states[:1], torch.device('cuda', 1), rank=1) is None

@@ -65,6 +65,23 @@ def check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
                          '--resume, start it anew with --overwrite, or choose another --out')
 
 
+def clear_run(out: Path) -> list[Path]:
+    """``--overwrite``: remove the old run's checkpoint, model, log and learning curve, so
+    that a new run killed before its first checkpoint cannot be resumed as the old one (the
+    scan cache stays: its signature decides whether the new run may reuse it). Returns the
+    removed files."""
+    from mesh_mcl_ros.train import CHECKPOINT_NAME, CURVE_NAME, LOG_NAME, MODEL_NAME
+
+    removed = []
+    for name in (CHECKPOINT_NAME, MODEL_NAME, LOG_NAME, CURVE_NAME):
+        if (out / name).is_file():
+            (out / name).unlink()
+            removed.append(out / name)
+    if removed:
+        log.info('--overwrite: removed %s', ', '.join(p.name for p in removed))
+    return removed
+
+
 def run(args: argparse.Namespace) -> int:
     from mesh_mcl_ros.data import BuildingSource
     from mesh_mcl_ros.train import Trainer
@@ -77,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
     if args.steps_per_epoch is not None:
         cfg.set('train.steps_per_epoch', args.steps_per_epoch)
     check_out_dir(Path(args.out), args.resume, args.overwrite)
+    if args.overwrite:
+        clear_run(Path(args.out))
     mesh = load_building_mesh(args.mesh, cfg.mesh)
     try:
         result = Trainer(cfg, args.out, BuildingSource(mesh, cfg), resume=args.resume).run()
@@ -84,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
         from mesh_mcl_ros.train import CHECKPOINT_NAME
 
         if (Path(args.out) / CHECKPOINT_NAME).is_file():
-            print(f'interrupted: the last finished epoch is in {Path(args.out) / CHECKPOINT_NAME}'
-                  '; continue with the same command and --resume', file=sys.stderr)
+            print(f'interrupted: the last checkpoint (every train.checkpoint_every epochs) is '
+                  f'{Path(args.out) / CHECKPOINT_NAME}; continue with the same command and '
+                  '--resume', file=sys.stderr)
         raise
     if result.model_path is not None:
         log.info('model written to %s', result.model_path)
