@@ -466,6 +466,13 @@ def test_initial_pose_parameters_place_the_particles():
             assert drv.spin_until(near)
             yaw = geometry.yaw_of(node.localizer.filter.particles[:, 3:])
             assert abs(float(np.median(yaw)) - geometry.yaw_of(want[None, 3:])[0]) < 0.2
+            # nav2's lifecycle reset builds a new Localizer: the parameter pose applies again
+            first = node.localizer
+            node.trigger_deactivate()
+            node.trigger_cleanup()
+            node.trigger_configure()
+            node.trigger_activate()
+            assert node.localizer is not first and drv.spin_until(near)
         finally:
             drv.close()
 
@@ -492,7 +499,9 @@ def test_parameters_set_while_unconfigured_apply_at_configure_and_are_refused_af
 def test_each_update_broadcasts_map_to_odom_where_tf2_msgs_exists(monkeypatch):
     """The /tf wiring, with stand-ins for tf2_msgs (not installable from PyPI): every
     update sends one map -> odom transform, stamped transform_tolerance_s after its cloud,
-    that composes with the odometry back to the published pose."""
+    that composes with the odometry back to the published pose; a cloud that does not update
+    (the rate limit) sends the last one again, stamped after itself (nav2_amcl's keep-alive),
+    so the stamps keep rising with the clouds."""
     from mesh_mcl_ros.ros import localizer_node
 
     sent = []
@@ -520,17 +529,55 @@ def test_each_update_broadcasts_map_to_odom_where_tf2_msgs_exists(monkeypatch):
             drive(drv, stamps, base, rng, 0, 250)
             # (not drv.poses: a latched pose of another test's node may arrive there too)
             assert drv.spin_until(lambda: node.localizer.counters.updates >= 3
-                                  and node.last_update is not None
-                                  and len(sent) == node.localizer.counters.updates)
+                                  and node.last_update is not None)
             drv.spin_until(lambda: False, 0.5)       # the worker finishes its last update
-            assert len(sent) == node.localizer.counters.updates
+            counters = node.localizer.counters
+            skipped = counters.rate_limited + counters.no_motion
         finally:
             drv.close()
-    tf = sent[-1].transforms[0]
-    assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
+    stamps_sent = [conversions.stamp_ns(m.transforms[0].header.stamp) for m in sent]
+    # one per update, one per skipped cloud after the first update
+    assert counters.updates <= len(sent) <= counters.updates + skipped
+    assert skipped > 0 and len(sent) > counters.updates
+    assert stamps_sent == sorted(set(stamps_sent))
     up = node.last_update
-    assert abs(conversions.stamp_ns(tf.header.stamp) - (round(up.stamp * NS) + NS)) <= 1
+    [tf] = [m.transforms[0] for m in sent
+            if abs(conversions.stamp_ns(m.transforms[0].header.stamp)
+                   - (round(up.stamp * NS) + NS)) <= 1]
+    assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
     from mesh_mcl_ros import geometry
     tr, rot = tf.transform.translation, tf.transform.rotation
     back = geometry.compose(np.array([tr.x, tr.y, tr.z, rot.x, rot.y, rot.z, rot.w]), up.odom)
     np.testing.assert_allclose(back[:3], up.pose[:3], atol=1e-6)
+
+
+def test_a_worker_stopped_during_a_long_update_publishes_nothing_and_stays_stopped():
+    """Cleanup waits WORKER_JOIN_S for the worker, a single-scan search can take longer:
+    that worker, still in its update, must neither publish its result (to the next
+    configure's publishers) nor be restarted by the next configure's worker."""
+    stamps, base = walk(2.0)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides(**{'node.autostart': False}))
+        try:
+            node.trigger_configure()
+            old_stop, old_worker = node._stop, node._worker
+            sent = []
+            node.pose_pub = type('Recorder', (), {'publish': lambda self, m: sent.append(m)})()
+
+            class SlowLocalizer:      # the update finishes after the stop
+                counters = node.localizer.counters
+
+                def process(self, *args):
+                    old_stop.set()
+                    return object()
+            node.localizer = SlowLocalizer()
+            node._process(0, np.zeros((4, 3), np.float32), 0.0, None, stop=old_stop)
+            assert sent == []
+            node.trigger_cleanup()
+            node.trigger_configure()
+            assert node._stop is not old_stop and old_stop.is_set()
+            assert not node._stop.is_set() and node._worker is not old_worker
+            old_worker.join(timeout=2.0)
+            assert not old_worker.is_alive() and node._worker.is_alive()
+        finally:
+            node.destroy_node()

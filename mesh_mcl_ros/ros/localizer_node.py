@@ -115,8 +115,11 @@ class LocalizerNode(LifecycleNode):
         #: (stamp ns, points, receive time, per-point times s or None)
         self._slot: Optional[tuple[int, np.ndarray, float, Optional[np.ndarray]]] = None
         self._requests: list[tuple[Any, ...]] = []
-        self._stop = False
+        #: the running worker's stop flag (each worker its own: one still finishing a long
+        #: search after a cleanup must not be restarted by the next configure's worker)
+        self._stop = threading.Event()
         self._last_stamp_ns = 0
+        self._tf_stamp_ns = -1                # the stamp of the last map -> odom sent
         self._worker: Optional[threading.Thread] = None
         self._inputs: list[Any] = []          # subscriptions, services, timer (while active)
         #: why the last configure failed (None: it did not)
@@ -147,6 +150,11 @@ class LocalizerNode(LifecycleNode):
             self.configure_error = exc
             self.get_logger().error(f'configure failed, staying unconfigured: {exc}')
             return TransitionCallbackReturn.FAILURE
+        except Exception as exc:   # rclpy would turn it into ERROR without a word
+            self.configure_error = exc
+            self.get_logger().error('configure failed, staying unconfigured:\n'
+                                    + traceback.format_exc())
+            return TransitionCallbackReturn.FAILURE
         self.pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, 'pose',
                                                         qos.pose())
         self.particles_pub = self.create_lifecycle_publisher(PoseArray, 'particle_cloud',
@@ -164,8 +172,9 @@ class LocalizerNode(LifecycleNode):
                     'to get it), so no map -> odom transform is broadcast; use the pose topic')
             else:
                 self.tf_pub = self.create_lifecycle_publisher(TFMessage, '/tf', qos.tf())
-        self._stop = False
-        self._worker = threading.Thread(target=self._run, name='localizer-worker', daemon=True)
+        self._stop = threading.Event()
+        self._worker = threading.Thread(target=self._run, args=(self._stop,),
+                                        name='localizer-worker', daemon=True)
         self._worker.start()
         return TransitionCallbackReturn.SUCCESS
 
@@ -186,7 +195,10 @@ class LocalizerNode(LifecycleNode):
             self.create_timer(node.diagnostics_period_s, self.publish_diagnostics),
         ]
         result = super().on_activate(state)
-        self.publish_map_mesh()
+        try:
+            self.publish_map_mesh()
+        except Exception:          # a picture for RViz: never worth failing the activation
+            self.get_logger().error('map_mesh not published:\n' + traceback.format_exc())
         ip = self.config.initial_pose
         if ip.set and not self._initial_pose_applied:
             from mesh_mcl_ros import geometry
@@ -216,6 +228,9 @@ class LocalizerNode(LifecycleNode):
                 setattr(self, name, None)
         self.localizer = None
         self.last_update = None
+        # a configure after this builds a new Localizer: the parameter pose applies again
+        self._initial_pose_applied = False
+        self._tf_stamp_ns = -1
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -239,7 +254,7 @@ class LocalizerNode(LifecycleNode):
 
     def _stop_worker(self) -> None:
         with self._cond:
-            self._stop = True
+            self._stop.set()
             self._cond.notify_all()
         w = self._worker
         if w is not None and w.is_alive() and threading.current_thread() is not w:
@@ -327,12 +342,12 @@ class LocalizerNode(LifecycleNode):
             self._cond.notify()
 
     # ------------------------------------------------------------------ worker
-    def _run(self) -> None:
+    def _run(self, stop: threading.Event) -> None:
         while True:
             with self._cond:
-                self._cond.wait_for(lambda: self._stop or self._slot is not None
+                self._cond.wait_for(lambda: stop.is_set() or self._slot is not None
                                     or bool(self._requests), timeout=WORKER_WAIT_S)
-                if self._stop:
+                if stop.is_set():
                     return
                 slot, self._slot = self._slot, None
                 requests, self._requests = self._requests, []
@@ -340,13 +355,16 @@ class LocalizerNode(LifecycleNode):
                 for req in requests:
                     self._apply(req)
                 if slot is not None:
-                    self._wait_for_odometry(slot[0], slot[3])
-                    self._process(*slot)
+                    self._wait_for_odometry(slot[0], slot[3], stop)
+                    self._process(*slot, stop=stop)
             except Exception:  # never let the worker die; log and go on
+                if stop.is_set():   # cleaned up under it (the localizer is gone): just end
+                    return
                 self.get_logger().error('localizer update failed:\n' + traceback.format_exc(),
                                         throttle_duration_sec=WARN_THROTTLE_S)
 
-    def _wait_for_odometry(self, stamp_ns: int, times: Optional[np.ndarray]) -> None:
+    def _wait_for_odometry(self, stamp_ns: int, times: Optional[np.ndarray],
+                           stop: Optional[threading.Event] = None) -> None:
         """Hold a cloud until odometry reaches its last point (LiDAR / IMU odometry comes
         after the scan it used), at most ``node.odom_tolerance_s`` of wall time: then it is
         processed with the odometry there is (held at the newest sample within that
@@ -358,7 +376,8 @@ class LocalizerNode(LifecycleNode):
 
         def covered() -> bool:
             newest = odometry.newest_stamp
-            return self._stop or (newest is not None and newest >= end)
+            return (stop is not None and stop.is_set()) or (newest is not None
+                                                            and newest >= end)
 
         with self._cond:
             self._cond.wait_for(covered, timeout=self.config.node.odom_tolerance_s)
@@ -374,7 +393,8 @@ class LocalizerNode(LifecycleNode):
             self.localizer.request_nomotion_update()
 
     def _process(self, stamp_ns: int, points: np.ndarray, t_received: float,
-                 times: Optional[np.ndarray] = None) -> None:
+                 times: Optional[np.ndarray] = None,
+                 stop: Optional[threading.Event] = None) -> None:
         self._last_stamp_ns = stamp_ns
         no_odom = self.localizer.counters.dropped_no_odom
         try:
@@ -383,7 +403,13 @@ class LocalizerNode(LifecycleNode):
             self.get_logger().warning(f'cloud skipped: {exc}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return
+        if stop is not None and stop.is_set():
+            return      # stopped (cleaned up) during a long update: publish nothing
         if update is None:
+            # a skipped cloud (rate limit, no motion, no odometry) keeps the last map -> odom
+            # alive, re-stamped after it, as nav2_amcl does: lookups between updates would
+            # otherwise extrapolate past the last transform's stamp
+            self._broadcast_map_to_odom(self.last_update, stamp_ns, resend=True)
             if self.localizer.counters.dropped_no_odom > no_odom:
                 span = self.localizer.odometry.span()
                 have = 'no odometry received yet' if span is None else \
@@ -398,9 +424,7 @@ class LocalizerNode(LifecycleNode):
         frame = self.config.node.global_frame_id
         self.pose_pub.publish(conversions.estimate_to_msg(update.pose, update.covariance,
                                                           stamp_ns, frame))
-        transform = self.map_to_odom(update, stamp_ns)
-        if self.tf_pub is not None and transform is not None:
-            self.tf_pub.publish(TFMessage(transforms=[transform]))
+        self._broadcast_map_to_odom(update, stamp_ns)
         self.last_latency_ms = (time.perf_counter() - t_received) * 1e3
         self.last_update = update
         self.publish_particles(stamp_ns)
@@ -437,6 +461,22 @@ class LocalizerNode(LifecycleNode):
             update.pose, update.odom,
             stamp_ns + int(round(node.transform_tolerance_s * conversions.NS_PER_S)),
             node.global_frame_id, self.frames['odom'])
+
+    def _broadcast_map_to_odom(self, update: Optional[Update], stamp_ns: int,
+                               resend: bool = False) -> None:
+        """Send ``update``'s map -> odom on /tf stamped after the cloud at ``stamp_ns``; a
+        ``resend`` of an earlier update's only when it is newer than the last one sent (a
+        bag replayed again from its start still gets the transforms of its updates)."""
+        if self.tf_pub is None or update is None:
+            return
+        transform = self.map_to_odom(update, stamp_ns)
+        if transform is None:
+            return
+        stamp = conversions.stamp_ns(transform.header.stamp)
+        if resend and stamp <= self._tf_stamp_ns:
+            return
+        self._tf_stamp_ns = stamp
+        self.tf_pub.publish(TFMessage(transforms=[transform]))
 
     # ------------------------------------------------------------------ outputs
     def publish_map_mesh(self) -> bool:
