@@ -259,6 +259,17 @@ def shift_covariance(pose: np.ndarray, cov: np.ndarray, offset: np.ndarray) -> n
     return jac @ np.asarray(cov, dtype=np.float64).reshape(6, 6) @ jac.T
 
 
+def body_rotation_covariance(pose: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """``cov`` ``(6, 6)`` with its rotation about the map axes (ROS: fixed axes x, y, z)
+    turned into the body axes of ``pose`` ``(7,)``, which the filter draws about
+    (:meth:`ParticleFilter.set_pose`): ``d_body = R^T d_map``. Without it a tilted LiDAR
+    mount would turn RViz's yaw spread into roll and pitch of the particles."""
+    r = geometry.rotation(pose).as_matrix()
+    jac = np.eye(6)
+    jac[3:, 3:] = r.T
+    return jac @ np.asarray(cov, dtype=np.float64).reshape(6, 6) @ jac.T
+
+
 class Localizer:
     """Odometry-gated MCL with a learned observation model (see module docstring).
 
@@ -532,9 +543,9 @@ class Localizer:
             covariance[2, 2] = self.config.filter.init_sigma_z_m ** 2
             pose = pose.copy()
             pose[2] = floors[0] + self.config.poses.height_mean_m - self.extrinsic[2]
-        self.filter.set_pose(geometry.compose(pose, self.extrinsic),
-                             None if covariance is None else
-                             shift_covariance(pose, covariance, self.extrinsic[:3]))
+        sensor = geometry.compose(pose, self.extrinsic)
+        self.filter.set_pose(sensor, None if covariance is None else body_rotation_covariance(
+            sensor, shift_covariance(pose, covariance, self.extrinsic[:3])))
         if floors is not None and len(floors) > 1:
             pick = self.filter.rng.integers(len(floors), size=len(self.filter.particles))
             self.filter.particles[:, 2] += floors[pick] - floors[0]

@@ -316,3 +316,27 @@ def test_long_gap_does_not_scatter_the_particles(rng):
     assert len(ups) == 1
     assert np.std(loc.particle_poses()[:, 0]) < 2.0
     assert np.linalg.norm(ups[0][1].pose[:3] - base[ups[0][0], :3]) < 1.0
+
+
+def test_an_initial_yaw_spread_turns_about_the_map_vertical_with_a_tilted_lidar():
+    """``initialpose``'s covariance is about the map axes (ROS): with the LiDAR pitched 90 deg
+    on the base, RViz's yaw-only spread must stay a spread of the heading, about the map's
+    z, not become roll or pitch of the particles."""
+    from scipy.spatial.transform import Rotation
+
+    class NoSource:
+        def predict(self, points):
+            raise AssertionError('not called')
+
+    cfg = Config()
+    cfg.set('filter.num_particles', 2000)
+    tilt = Rotation.from_euler('y', 90, degrees=True).as_quat()
+    cfg.node.lidar_extrinsic = [0.1, 0.0, 0.5, *map(float, tilt)]
+    loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
+                    np.random.default_rng(0))
+    base = geometry.make_pose([2.0, 3.0, 0.0], geometry.quat_from_yaw(0.5))
+    loc.set_initial_pose(base, np.diag([1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 0.04]))
+    poses = loc.particle_poses()                 # base poses in the map
+    turn = (geometry.rotation(poses) * geometry.rotation(base).inv()).as_rotvec()
+    np.testing.assert_allclose(turn[:, 2].std(), 0.2, atol=0.02)     # the yaw spread ...
+    assert np.abs(turn[:, :2]).max() < 1e-3                          # ... and nothing else
