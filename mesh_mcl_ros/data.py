@@ -156,7 +156,8 @@ def clutter_variants(mesh: trimesh.Trimesh, cfg: Config, n: int) -> list:
                               if k in (PARTS_KEY, LAYOUT_KEY, DOOR_LEAVES_KEY)})
     try:
         return [Building.from_mesh(as_built(base, ('light', 'heavy')[k % 2],
-                                            CLUTTER_SEED_BASE + k), cfg) for k in range(n)]
+                                            CLUTTER_SEED_BASE + k, cfg.floors), cfg)
+                for k in range(n)]
     except MeshMclError as exc:   # e.g. the clutter placement finds no floor in this mesh
         log.warning('no cluttered training variants for this mesh (%s); training on the '
                     'bare map only (train.clutter_variants=0 silences this)', exc)

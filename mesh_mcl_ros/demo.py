@@ -224,7 +224,7 @@ def build_scene(opts: DemoOptions, cfg: Config) -> DemoScene:
         build_world(opts.world or DEFAULT_WORLD, WORLD_SEED)
     building = Building.from_mesh(map_mesh, cfg)
     walk_building = building if opts.as_built == 'none' else \
-        Building.from_mesh(as_built(map_mesh, opts.as_built, opts.seed), cfg)
+        Building.from_mesh(as_built(map_mesh, opts.as_built, opts.seed, cfg.floors), cfg)
     heights = np.asarray(building.floor_heights(), dtype=np.float64)
     if len(heights) == 0:
         heights = np.array([float(np.min(building.floor_points[:, 2]))])

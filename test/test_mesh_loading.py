@@ -231,3 +231,31 @@ def test_ifc_loads_are_identical_across_processes(shared_data, name, loads):
                              capture_output=True, text=True, check=True).stdout.strip()
               for _ in range(loads)}
     assert len(prints) == 1 and len(next(iter(prints))) == 64, prints
+
+
+def test_a_y_up_mesh_read_z_up_is_warned_about(tmp_path, caplog):
+    """Blender's OBJ export is y up: read z up (``mesh.up_axis: auto`` for OBJ) its floors
+    face +-y; the loader says so and how to load it, and a z-up building is not warned."""
+    from mesh_mcl_ros.worlds import load_building_mesh
+
+    building = load_building_mesh('apartment')
+    building.export(tmp_path / 'z_up.obj')
+    sideways = building.copy()
+    sideways.apply_transform(np.linalg.inv(Y_UP_TO_Z_UP))
+    sideways.export(tmp_path / 'y_up.obj')
+    caplog.set_level('WARNING')
+    load_mesh(tmp_path / 'z_up.obj', MeshConfig())
+    assert 'looks y up' not in caplog.text
+    load_mesh(tmp_path / 'y_up.obj', MeshConfig())
+    assert 'looks y up' in caplog.text and 'mesh.up_axis=y' in caplog.text
+    caplog.clear()
+    fixed = load_mesh(tmp_path / 'y_up.obj', MeshConfig(up_axis='y'))
+    assert 'looks y up' not in caplog.text
+    np.testing.assert_allclose(fixed.bounds, building.bounds, atol=1e-4)
+
+
+def test_a_centimetre_mesh_is_told_both_scales(tmp_path):
+    cm = box((0, 0, 0), (2500, 1200, 270))        # a 25 m building in centimetres
+    cm.export(tmp_path / 'cm.ply')
+    with pytest.raises(MeshLoadError, match=r'mesh.scale=0.01 \[25.0, 12.0, 2.7\] m'):
+        load_mesh(tmp_path / 'cm.ply', MeshConfig())

@@ -134,3 +134,26 @@ def test_any_mesh_gets_clutter_and_partitions():
     assert kinds.count('partition_added') >= 1
     assert sum(k.startswith('clutter_') for k in kinds) >= 5
     assert a.metadata[LAYOUT_KEY]['as_built']['removed_parts'] == []
+
+
+def test_the_floor_settings_of_the_map_find_the_floor_for_the_clutter():
+    """A mesh that needs other ``floors.*`` than the defaults for its map (here a plain
+    box read from a file: outward normals, so ``floors.check_normals=false``) needs them for
+    its as-built variant too; without them no floor is found."""
+    from mesh_mcl_ros.config import FloorConfig
+    from mesh_mcl_ros.errors import MeshMclError
+
+    box = trimesh.creation.box(extents=[12.0, 9.0, 3.0])
+    box.apply_translation([6.0, 4.5, 1.5])
+    with pytest.raises(MeshMclError):
+        as_built(box, 'light', 1)
+    a = as_built(box, 'light', 1, FloorConfig(check_normals=False))
+    assert sum(k.startswith('clutter_') for k in _kinds(a)) >= 1
+
+
+def test_a_mesh_with_no_storey_has_no_as_built_variant(monkeypatch):
+    from mesh_mcl_ros.worlds import asbuilt
+
+    monkeypatch.setattr(asbuilt, 'storey_heights', lambda *a: np.zeros(0))
+    with pytest.raises(WorldError, match='no storey'):
+        as_built(world_mesh('hall'), 'light', 1)

@@ -84,7 +84,8 @@ def _scans(world: str, n: int, cfg: Config, level: str = 'none'):
 
     mesh = load_building_mesh(world)
     building = Building.from_mesh(mesh, cfg)
-    seen = building if level == 'none' else Building.from_mesh(as_built(mesh, level, 1), cfg)
+    seen = building if level == 'none' else \
+        Building.from_mesh(as_built(mesh, level, 1, cfg.floors), cfg)
     sim = LidarSimulator(seen.mesh_map, get_pattern(cfg.sensor), cfg.noise)
     rng = np.random.default_rng(0)
     poses = seen.sampler.sample(n, rng)

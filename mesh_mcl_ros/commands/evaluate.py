@@ -175,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     # models first: a file made for another mesh is refused before any simulation
     sources, missing = build_sources(files, map_building, cfg, seed, progress)
     level = cfg.eval.as_built_level
-    query_building = Building.from_mesh(as_built(map_mesh, level, seed), cfg)
+    query_building = Building.from_mesh(as_built(map_mesh, level, seed, cfg.floors), cfg)
     sequences = make_query_sequences(query_building, cfg,
                                      np.random.default_rng([seed, SEQUENCE_STREAM]),
                                      progress=progress)

@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         load_mesh(Path(args.mesh), cfg.mesh)
     building = Building.from_mesh(map_mesh, cfg)
     world_map = building.mesh_map if args.as_built == 'none' else \
-        MeshMap.from_trimesh(as_built(map_mesh, args.as_built, args.seed))
+        MeshMap.from_trimesh(as_built(map_mesh, args.as_built, args.seed, cfg.floors))
     sim = LidarSimulator(world_map, get_pattern(cfg.sensor, full=True), cfg.noise)
     walk = generate_walk(building, args.duration, args.odom_rate, rng)
     drifted = odometry_with_drift(walk, rng)

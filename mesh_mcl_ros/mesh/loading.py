@@ -39,6 +39,9 @@ Y_UP_EXTENSIONS = ('.glb', '.gltf')
 #: Rotation taking y-up coordinates to z-up: +90 deg about x, ``(x, y, z) -> (x, -z, y)``.
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0],
                          [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+#: A mesh read z up whose area facing +-y exceeds this times its area facing +-z is warned
+#: about as probably y up (:func:`warn_if_y_up`; z-up buildings measured 0.25-0.67).
+Y_UP_AREA_RATIO = 1.25
 #: Values of ``mesh.up_axis``.
 UP_AXES = ('auto', 'z', 'y')
 
@@ -103,6 +106,8 @@ def load_mesh(path: str | Path, cfg: MeshConfig | None = None) -> trimesh.Trimes
         mesh = _load_trimesh(path)
         if file_up_axis(path, cfg) == 'y':
             mesh.apply_transform(Y_UP_TO_Z_UP)
+        elif cfg.up_axis == 'auto':
+            warn_if_y_up(mesh, str(path))
         if cfg.scale != 1.0:
             mesh.apply_scale(cfg.scale)
     else:
@@ -113,6 +118,27 @@ def load_mesh(path: str | Path, cfg: MeshConfig | None = None) -> trimesh.Trimes
     log.info('loaded %s: %d vertices, %d faces, extent %s m', path, len(mesh.vertices),
              len(mesh.faces), np.round(mesh.extents, 2).tolist())
     return mesh
+
+
+def facing_areas(mesh: trimesh.Trimesh, cos_min: float = 0.9) -> np.ndarray:
+    """``(3,)`` m^2 of triangles facing along +-x, +-y, +-z (|normal component| > cos_min)."""
+    normals, areas = np.asarray(mesh.face_normals), np.asarray(mesh.area_faces)
+    return np.array([areas[np.abs(normals[:, i]) > cos_min].sum() for i in range(3)])
+
+
+def warn_if_y_up(mesh: trimesh.Trimesh, name: str = 'mesh') -> bool:
+    """Warn when a mesh read z up looks y up (Blender's OBJ export, phone scans): in a
+    building the floors and ceilings face +-z and outweigh the walls facing either
+    horizontal axis (1.5-4x in the benchmark worlds and the FZK-Haus); read sideways, the
+    floors face +-y. Returns whether it warned (area facing y > ``Y_UP_AREA_RATIO`` x z)."""
+    x, y, z = facing_areas(mesh)
+    if y > Y_UP_AREA_RATIO * z and y > x:
+        log.warning('%s looks y up: %.0f m^2 of it faces +-y, %.0f m^2 +-z (floors and '
+                    'ceilings face up in a building); read z up, its walls would be floors. '
+                    'Load it with --set mesh.up_axis=y, or mesh.up_axis=z to keep it as it is '
+                    'and silence this', name, y, z)
+        return True
+    return False
 
 
 def check_mesh(mesh: trimesh.Trimesh, name: str = 'mesh') -> None:
@@ -130,10 +156,13 @@ def check_mesh(mesh: trimesh.Trimesh, name: str = 'mesh') -> None:
         raise MeshLoadError(f'{name}: the mesh has NaN/Inf vertices; repair it (e.g. MeshLab)')
     extent = vertices.max(axis=0) - vertices.min(axis=0)
     if extent[:2].max() > MAX_HORIZONTAL_EXTENT_M or extent[2] > MAX_VERTICAL_EXTENT_M:
+        size = lambda k: np.round(extent * k, 1).tolist()   # noqa: E731
         raise MeshLoadError(
-            f'{name}: extent {np.round(extent, 1).tolist()} units looks like millimetres, '
-            'not metres; load it with --set mesh.scale=0.001 (an IFC file: one element lies '
-            'far from the building, e.g. at a survey point; remove it)')
+            f'{name}: extent {np.round(extent, 1).tolist()} units looks like millimetres or '
+            f'centimetres, not metres: with --set mesh.scale=0.001 it is {size(0.001)} m, '
+            f'with mesh.scale=0.01 {size(0.01)} m; load it with the scale that gives the '
+            "building's size (an IFC file: one element lies far from the building, e.g. at "
+            'a survey point; remove it)')
 
 
 def _load_trimesh(path: Path) -> trimesh.Trimesh:

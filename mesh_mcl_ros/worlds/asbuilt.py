@@ -86,7 +86,8 @@ LEAF_THICKNESS_M = 0.04
 LEAF_TOP_GAP_M = 0.01
 
 
-def as_built(mesh: trimesh.Trimesh, level: str, seed: int) -> trimesh.Trimesh:
+def as_built(mesh: trimesh.Trimesh, level: str, seed: int,
+             floors: FloorConfig | None = None) -> trimesh.Trimesh:
     """The as-built variant of ``mesh`` at ``level`` (see the module docstring).
 
     Args:
@@ -94,12 +95,14 @@ def as_built(mesh: trimesh.Trimesh, level: str, seed: int) -> trimesh.Trimesh:
             z up (clutter and added partitions only).
         level: ``none`` (an identical copy), ``light`` or ``heavy``.
         seed: the same seed gives the same variant.
+        floors: how the floors are found where clutter may stand (``floors.*``; None: the
+            defaults) -- a mesh that needs other settings for its map needs them here too.
 
     Returns:
         A new mesh; ``metadata[LAYOUT_KEY]['as_built']`` lists what changed.
 
     Raises:
-        WorldError: unknown level.
+        WorldError: unknown level, or no storey in the mesh's floors.
     """
     if level not in LEVELS:
         raise WorldError(f'unknown as-built level "{level}"; use one of {", ".join(LEVELS)}')
@@ -133,7 +136,7 @@ def as_built(mesh: trimesh.Trimesh, level: str, seed: int) -> trimesh.Trimesh:
             added.append(('door_closed', np.asarray(leaf['vertices'], float),
                           np.asarray(leaf['faces'], np.int64)))
             closed_leaves.append(k)
-    floor = _FloorRaster(base, layout)
+    floor = _FloorRaster(base, layout, floors)
     for i, d in enumerate(doors):
         if i not in closed and rng.random() < spec.leaf_prob:
             leaf = _open_leaf(d, layout, floor, rng)
@@ -234,11 +237,17 @@ class _FloorRaster:
     """Floor cells per storey on the floor grid of the mesh: ``floor`` (any storey floor) and
     ``free`` (floor where items may go: away from stairs and keep-outs, not yet occupied)."""
 
-    def __init__(self, mesh: trimesh.Trimesh, layout: dict) -> None:
-        cfg = FloorConfig()
+    def __init__(self, mesh: trimesh.Trimesh, layout: dict,
+                 floors: FloorConfig | None = None) -> None:
+        cfg = floors or FloorConfig()
         points, clearance = find_floors(MeshMap.from_trimesh(mesh), cfg)
         self.spacing = cfg.grid_spacing_m
         self.storeys = storey_heights(points[:, 2], cfg.storey_bin_m, cfg.storey_min_fraction)
+        if len(self.storeys) == 0:   # e.g. one continuous ramp: no height holds a storey
+            raise WorldError(
+                f'no storey among the {len(points)} floor points (no {cfg.storey_bin_m} m '
+                f'height bin holds floors.storey_min_fraction = {cfg.storey_min_fraction} of '
+                'them): no as-built variant; use --as-built none (or train.clutter_variants=0)')
         dz = np.abs(points[:, 2][:, None] - self.storeys[None, :])
         storey = np.where(dz.min(axis=1) < STOREY_TOL_M, dz.argmin(axis=1), -1)
         on_storey = storey >= 0
