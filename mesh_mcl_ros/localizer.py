@@ -624,6 +624,9 @@ class Localizer:
             s1 = geometry.compose(odom, self.extrinsic)
             dt = min(stamp - self._last_stamp, self.config.node.max_predict_dt_s)
             f.predict(geometry.relative(s0, s1), dt)
+        # the particles now stand for this cloud's time, whether or not the observation
+        # below succeeds (an observation that raises must not have this motion applied again)
+        self._last_stamp, self._last_odom = stamp, odom
         estimate = f.observe(mog, points)
         return estimate, float(f.n_eff)
 

@@ -353,3 +353,38 @@ def test_an_update_that_fails_after_a_seed_does_not_break_the_next_cloud(room):
     loc.add_odometry(2.0, geometry.IDENTITY.copy())
     up = loc.process(2.0, scan_at(room, truth[0, :3], 0.4, rng))
     assert up is not None and np.linalg.norm(up.estimate.position[:2] - truth[0, :2]) < 0.3
+
+
+def test_an_observation_that_fails_does_not_apply_its_motion_twice(room):
+    """The motion step runs before the observation; when the observation raises (the node
+    logs and goes on), the next update must move the particles from there, not replay the
+    failed update's odometry on top."""
+    from mesh_mcl_ros.errors import InputError as Bad
+    from mesh_mcl_ros.localizer import Localizer
+
+    truth = poses([[-3.0, 1.0, 0.7]], [0.0])
+    cfg = _walk_config()
+    loc = Localizer(cfg, None, uniform_sampler, np.random.default_rng(11), mesh_map=room,
+                    locator=lambda points: (truth, np.ones(1)))
+    rng = np.random.default_rng(12)
+    step = lambda x: geometry.make_pose([x, 0.0, 0.0], quat_from_yaw(np.zeros(1))[0])  # noqa
+    loc.add_odometry(0.0, step(0.0))
+    loc.process(0.0, scan_at(room, truth[0, :3], 0.0, rng))
+    observe = loc.filter.observe
+
+    def failing(*args):
+        raise Bad('no point within filter.map_max_range_m')
+
+    loc.filter.observe = failing
+    loc.add_odometry(1.0, step(0.5))
+    with pytest.raises(Bad):
+        loc.process(1.0, scan_at(room, [-2.5, 1.0, 0.7], 0.0, rng))
+    loc.filter.observe = observe
+    moved = []
+    predict = loc.filter.predict
+    loc.filter.predict = lambda delta, dt: (moved.append(delta[0]), predict(delta, dt))
+    loc.add_odometry(2.0, step(1.0))
+    up = loc.process(2.0, scan_at(room, [-2.0, 1.0, 0.7], 0.0, rng))
+    # this update moves by its own 0.5 m (1.0 m of odometry in all), not by 1.0 m again
+    np.testing.assert_allclose(moved, [0.5], atol=1e-9)
+    assert abs(up.estimate.position[0] - (-2.0)) < 0.2
