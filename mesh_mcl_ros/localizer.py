@@ -637,6 +637,27 @@ class Localizer:
         self.reinitialize()
 
 
+def model_file_settings_ignored(config: Config, trained: Config | None) -> list[str]:
+    """``'key=value (the file: value)'`` for each ``heading.*`` / ``model.inference_*``
+    setting changed from its default in ``config`` that a model file's config (``trained``)
+    overrides: :class:`~mesh_mcl_ros.model.ObservationModel` reads them from the file, so
+    such a change has no effect (``heading.verify`` is read from ``config``)."""
+    if trained is None:
+        return []
+    default = Config()
+    out = []
+    pairs = [(f'heading.{k}', config.heading, trained.heading, default.heading)
+             for k in dataclasses.asdict(config.heading) if k != 'verify']
+    pairs += [(f'model.{k}', config.model, trained.model, default.model)
+              for k in ('inference_precision', 'inference_threads')]
+    for key, mine, theirs, base in pairs:
+        name = key.split('.', 1)[1]
+        value = getattr(mine, name)
+        if value != getattr(base, name) and value != getattr(theirs, name):
+            out.append(f'{key}={value!r} (the file: {getattr(theirs, name)!r})')
+    return out
+
+
 def load_building(config: Config) -> Any:
     """The :class:`~mesh_mcl_ros.mesh.Building` of ``node.mesh_file`` (a mesh / IFC file or a
     world name such as ``hall``)."""
@@ -688,6 +709,12 @@ def build_localizer(config: Config, rng: np.random.Generator | None = None, *,
                                                  else None))
         # the model file carries the preprocessing it was trained with; use it
         trained = getattr(source, 'config', None)
+        ignored = model_file_settings_ignored(config, trained)
+        if ignored:
+            (log or logging.getLogger(__name__)).warning(
+                f'{", ".join(ignored)}: set here, but {config.node.model_file} carries its '
+                'own value, which is used (the heading search and inference settings are part '
+                'of the model file; heading.verify is the only one read here)')
         if trained is not None and trained.preprocess != config.preprocess:
             (log or logging.getLogger(__name__)).info(
                 f'using the preprocessing of {config.node.model_file}: {trained.preprocess}')

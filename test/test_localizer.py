@@ -340,3 +340,25 @@ def test_an_initial_yaw_spread_turns_about_the_map_vertical_with_a_tilted_lidar(
     turn = (geometry.rotation(poses) * geometry.rotation(base).inv()).as_rotvec()
     np.testing.assert_allclose(turn[:, 2].std(), 0.2, atol=0.02)     # the yaw spread ...
     assert np.abs(turn[:, :2]).max() < 1e-3                          # ... and nothing else
+
+
+def test_settings_a_model_file_overrides_are_named():
+    """``heading.*`` and ``model.inference_*`` come from the model file: a node setting
+    changed from its default that the file overrides is reported, one left at its default
+    or equal to the file's is not."""
+    from mesh_mcl_ros.localizer import model_file_settings_ignored
+
+    trained = Config()
+    node = Config()
+    assert model_file_settings_ignored(node, trained) == []
+    node.heading.yaw_sigma_deg = 4.0
+    node.model.inference_threads = trained.model.inference_threads + 1
+    node.heading.verify = not node.heading.verify          # read from the node: not listed
+    assert model_file_settings_ignored(node, trained) == [
+        'heading.yaw_sigma_deg=4.0 (the file: 10.0)',
+        f'model.inference_threads={trained.model.inference_threads + 1} (the file: '
+        f'{trained.model.inference_threads!r})']
+    trained.heading.yaw_sigma_deg = 4.0                     # the file has it already
+    assert [k.split('=')[0] for k in model_file_settings_ignored(node, trained)] == [
+        'model.inference_threads']
+    assert model_file_settings_ignored(node, None) == []
