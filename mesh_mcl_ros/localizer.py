@@ -227,6 +227,8 @@ def validate_config(cfg: Config) -> None:
         ('filter.map_storey_test_threshold', cfg.filter.map_storey_test_threshold > 0,
          'must be > 0 nat'),
         ('preprocess.num_points', cfg.preprocess.num_points >= 1, 'must be >= 1'),
+        ('heading.verify_tau_m', cfg.heading.verify_tau_m > 0, 'must be > 0 metres'),
+        ('heading.verify_temperature', cfg.heading.verify_temperature > 0, 'must be > 0'),
         ('locate.seed_filter', cfg.locate.seed_filter in SEED_MODES,
          f'must be one of {", ".join(SEED_MODES)}'),
         ('locate.seed_retry_updates', cfg.locate.seed_retry_updates >= 0,

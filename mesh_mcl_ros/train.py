@@ -237,6 +237,9 @@ class Trainer:
                   ('train.lr_min_factor', 0 <= tc.lr_min_factor <= 1, 'in [0, 1]'),
                   ('heading.negative_fraction', 0 <= cfg.heading.negative_fraction < 1,
                    'in [0, 1)'),
+                  # the map check's weights: a zero would make every candidate NaN at run time
+                  ('heading.verify_tau_m', cfg.heading.verify_tau_m > 0, '> 0 metres'),
+                  ('heading.verify_temperature', cfg.heading.verify_temperature > 0, '> 0'),
                   # the cache stores point indices as int16
                   ('preprocess.num_points', 1 <= cfg.preprocess.num_points <= MAX_CACHE_POINTS,
                    f'in [1, {MAX_CACHE_POINTS}]')]

@@ -286,6 +286,7 @@ def test_shift_covariance_lever_arm():
     ('node.lidar_extrinsic', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0]),
     ('node.lidar_extrinsic', [0.0, 0.0, 0.0, 1.0]), ('filter.num_particles', 0),
     ('node.time_jump_threshold_s', 0.0), ('node.global_frame_id', ''),
+    ('heading.verify_temperature', 0.0), ('heading.verify_tau_m', -0.1),
 ])
 def test_invalid_config_names_the_parameter(name, value):
     cfg = small_config()

@@ -501,6 +501,8 @@ def test_trainer_applies_the_volume_rule_once(tmp_path):
                                        ('train.clutter_fraction', 1.5),
                                        ('train.dropout_max', 1.0), ('train.num_workers', -1),
                                        ('heading.negative_fraction', 1.0),
+                                       ('heading.verify_temperature', 0.0),
+                                       ('heading.verify_tau_m', 0.0),
                                        ('train.precision', 'fp8')])
 def test_bad_training_values_are_refused_before_any_work(tmp_path, key, value):
     cfg = tiny_config()
