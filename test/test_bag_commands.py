@@ -134,6 +134,10 @@ def test_localize_bag_cli_default_factory(tmp_path, capsys):
         (tmp_path / 'out1' / 'estimate.tum').read_text()
     used = Config.load(tmp_path / 'out0' / 'config.yaml')
     assert used.preprocess.num_points == 256                         # the model's own
+    # a --gt that cannot be read is refused before the bag is localized (nothing written)
+    assert main(args + ['--out', str(tmp_path / 'gt'), '--gt', str(tmp_path / 'no.tum')]) == 1
+    assert 'no.tum does not exist' in capsys.readouterr().err
+    assert not (tmp_path / 'gt' / 'estimate.tum').exists()
     # a model trained for another mesh is refused
     err = main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
                 '--mesh', 'apartment', '--out', str(tmp_path / 'o')])

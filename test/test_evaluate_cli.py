@@ -111,3 +111,29 @@ def test_models_assigned_by_metadata(files):
         assign_models(str(plain), None, str(conf))
     with pytest.raises(ConfigError, match='both'):
         assign_models(str(conf), str(conf), None)
+
+
+def test_a_failing_figure_keeps_the_numbers_and_a_bad_level_is_refused_first(
+        files, capsys, caplog, monkeypatch, tmp_path):
+    """The tables are written before the figures: a plot that raises after a long run loses
+    nothing; an unknown --as-built level is refused before any model or simulation."""
+    from mesh_mcl_ros.commands import evaluate as command
+
+    d, mesh_path, _, _ = files
+
+    def broken(*args):
+        raise RuntimeError('matplotlib fell over')
+
+    from mesh_mcl_ros.evaluation import report
+
+    monkeypatch.setattr(report, 'write_plots', broken)
+    out = tmp_path / 'run'
+    assert cli.main(['evaluate', '--mesh', str(mesh_path), '--quick', '--steps', '10',
+                     '--trajectories', '1', '--as-built', 'none', '--out', str(out),
+                     '--json', '--set', *RUN]) == 0
+    assert (out / 'results.json').is_file() and (out / 'tables.md').is_file()
+    assert 'the figures failed (RuntimeError: matplotlib fell over)' in caplog.text
+    capsys.readouterr()
+    monkeypatch.setattr(command, 'build_sources', broken)     # must not be reached
+    assert cli.main(['evaluate', '--mesh', str(mesh_path), '--as-built', 'medium']) == 1
+    assert "must be one of none, light, heavy, got 'medium'" in capsys.readouterr().err

@@ -588,3 +588,15 @@ def test_the_cuda_generator_state_is_restored_per_rank():
     assert cuda_rng_state(states, torch.device('cuda', 1), rank=1) is states[1]
     # a resume on more ranks than the checkpoint saved: that rank keeps its seed
     assert cuda_rng_state(states[:1], torch.device('cuda', 1), rank=1) is None
+
+
+def test_overwrite_with_a_mesh_that_does_not_load_keeps_the_old_run(tmp_path, capsys):
+    from mesh_mcl_ros import cli
+
+    (tmp_path / 'checkpoint.pt').write_text('old')
+    (tmp_path / 'model.pt').write_text('old')
+    assert cli.main(['train', '--mesh', str(tmp_path / 'typo.ply'), '--out', str(tmp_path),
+                     '--overwrite']) == 1
+    assert 'typo.ply does not exist' in capsys.readouterr().err
+    assert (tmp_path / 'checkpoint.pt').read_text() == (tmp_path / 'model.pt').read_text() \
+        == 'old'

@@ -96,7 +96,13 @@ def resolve_config(args: argparse.Namespace) -> Config:
                         ('eval.as_built_level', args.as_built)):
         if value is not None:
             cfg.set(name, value)
-    return cfg.override(args.set)
+    cfg = cfg.override(args.set)
+    from mesh_mcl_ros.worlds import LEVELS
+
+    if cfg.eval.as_built_level not in LEVELS:   # before minutes of models and databases
+        raise ConfigError(f'eval.as_built_level (--as-built) must be one of '
+                          f'{", ".join(LEVELS)}, got {cfg.eval.as_built_level!r}')
+    return cfg
 
 
 def model_kind(path: str | Path) -> str:
@@ -195,7 +201,15 @@ def run(args: argparse.Namespace) -> int:
                       search=search)
     results = result.to_json()
     if args.out:
-        pngs = [] if args.no_plots else write_plots(args.out, result, map_building, cfg)
+        # the numbers first: a figure that fails must not lose an hour of evaluation
+        write_outputs(args.out, results, cfg, command, dataset, [])
+        pngs = []
+        if not args.no_plots:
+            try:
+                pngs = write_plots(args.out, result, map_building, cfg)
+            except Exception as exc:   # matplotlib, a snapshot: the tables are written
+                log.error('the figures failed (%s: %s); results.json and tables.md are '
+                          'written', type(exc).__name__, exc)
         written = write_outputs(args.out, results, cfg, command, dataset, pngs)
         log.info('wrote %s and %d PNGs', ', '.join(str(p) for p in written), len(pngs))
     if args.json:

@@ -198,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
     cfg.node.model_file, cfg.node.mesh_file = args.model, args.mesh
     seed = cfg.node.seed if args.seed is None else args.seed
     localizer = build_localizer(cfg, np.random.default_rng(seed), log=log)
+    gt = _ground_truth(args)     # read first: a bad --gt must not cost the whole bag
     result = localize(args.bag, localizer, args.points_topic, args.odom_topic)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -213,7 +214,6 @@ def run(args: argparse.Namespace) -> int:
         'seeds': int(result.counters.seeds),
         'trajectory': str(out / 'estimate.tum'), 'metrics': None,
     }
-    gt = _ground_truth(args)
     if gt is not None and len(result.stamps):
         summary['metrics'] = score(result, gt[0], gt[1], cfg.eval.recall_radii_m)
     why = result.explain()

@@ -94,9 +94,9 @@ def run(args: argparse.Namespace) -> int:
     if args.steps_per_epoch is not None:
         cfg.set('train.steps_per_epoch', args.steps_per_epoch)
     check_out_dir(Path(args.out), args.resume, args.overwrite)
-    if args.overwrite:
-        clear_run(Path(args.out))
     mesh = load_building_mesh(args.mesh, cfg.mesh)
+    if args.overwrite:    # only once the new run's mesh loads: a typo keeps the old model
+        clear_run(Path(args.out))
     try:
         result = Trainer(cfg, args.out, BuildingSource(mesh, cfg), resume=args.resume).run()
     except KeyboardInterrupt:
