@@ -51,7 +51,8 @@ from mesh_mcl_ros.filter.map_likelihood import BeamLikelihood
 from mesh_mcl_ros.lidar.preprocess import preprocess
 from mesh_mcl_ros.mesh.floors import extract_floors
 from mesh_mcl_ros.walls import mesh_wall_histogram
-from mesh_mcl_ros.model.heading import heading_candidates, scan_normals, scan_wall_histogram
+from mesh_mcl_ros.model.heading import (equalize, heading_candidates, scan_normals,
+                                        scan_wall_histogram)
 from mesh_mcl_ros.refine.registration import register, Registration
 
 #: Floor points closer in height than this share a grid cell (metres): one cell per storey.
@@ -196,7 +197,7 @@ def search_yaws(points: np.ndarray, mesh_map, cfg: Config) -> tuple[np.ndarray, 
     yaws = heading_candidates(points, hist, search)
     if search.mode == 'uniform':
         return yaws, 'uniform: heading.mode'
-    if not np.any(hist > 0):
+    if not np.any(equalize(hist) > 0):   # none, or a flat histogram: no direction stands out
         return yaws, 'uniform: no walls in the mesh'
     pts = points if search.normal_points <= 0 else points[:search.normal_points]
     if scan_wall_histogram(pts)[1] < search.min_wall_points:

@@ -293,3 +293,22 @@ def test_identical_storeys_are_reported_as_ambiguous():
     top2 = np.stack([h.pose[:3] for h in result.hypotheses[:2]])
     assert np.allclose(top2[:, :2], position[:2], atol=0.05)
     assert sorted(np.round(top2[:, 2] - position[2], 1)) == [0.0, PITCH]
+
+
+def test_a_mesh_whose_walls_face_every_way_is_searched_uniformly_and_says_so():
+    """A round room (360 wall facets: a flat wall histogram): the heading search has no
+    direction to go by and falls back to evenly spaced yaws, and the search reports that,
+    not 'walls'."""
+    from mesh_mcl_ros.config import Config
+    from mesh_mcl_ros.locate import search_yaws
+    from mesh_mcl_ros.mesh import MeshMap
+
+    drum = trimesh.creation.cylinder(radius=6.0, height=3.0, sections=360)
+    drum.apply_translation((0, 0, 1.5))
+    cfg = Config()
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(2048, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    yaws, source = search_yaws((d * 3.0).astype(np.float32), MeshMap.from_trimesh(drum), cfg)
+    assert source == 'uniform: no walls in the mesh'
+    assert len(yaws) == cfg.locate.uniform_yaws

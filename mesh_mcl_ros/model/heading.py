@@ -97,6 +97,11 @@ def scan_wall_histogram(points: np.ndarray) -> tuple[np.ndarray, int]:
     return hist, count
 
 
+#: A wall histogram whose lobes stand less than this fraction of its maximum above its
+#: background is flat (a round room): :func:`equalize` returns zeros, the search goes uniform.
+FLAT_TOL = 1e-9
+
+
 def equalize(mesh_hist: np.ndarray, window_deg: float = EQUALIZE_WINDOW_DEG,
              floor: float = EQUALIZE_FLOOR) -> np.ndarray:
     """Every lobe of a wall histogram scaled to height 1 (divided by the running maximum
@@ -107,8 +112,9 @@ def equalize(mesh_hist: np.ndarray, window_deg: float = EQUALIZE_WINDOW_DEG,
     h = np.asarray(mesh_hist, dtype=np.float64)
     if not np.any(h > 0):
         return h
+    top = float(h.max())
     h = np.clip(h - np.percentile(h, EQUALIZE_BACKGROUND_PERCENTILE), 0.0, None)
-    if not np.any(h > 0):       # flat: no direction stands out
+    if not np.any(h > FLAT_TOL * top):   # flat (to rounding): no direction stands out
         return np.zeros_like(h)
     size = 2 * int(round(window_deg * NUM_BINS / 180.0)) + 1
     local = maximum_filter1d(h, size=size, mode='wrap')
