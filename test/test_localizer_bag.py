@@ -75,6 +75,16 @@ def test_localize_bag_needs_its_topics(tmp_path, rng):
                           init_sampler=uniform_sampler)
     with pytest.raises(BagError, match='--points-topic'):
         localize(path, loc, points_topic='/hesai/pandar')
+    # a topic of another type named as the odometry: said, with the topics that would do
+    with pytest.raises(BagError, match=r"must name an odometry topic .*\['/odom'\]"):
+        localize(path, loc, odom_topic='/points')
+    # a ROS 2 bag folder without its metadata.yaml: a BagError, not rosbags' own
+    loose = tmp_path / 'loose'
+    loose.mkdir()
+    (loose / 'part.mcap').write_bytes(b'')
+    with pytest.raises(BagError, match='cannot open bag'):
+        with bag_io.BagReader(loose):
+            pass
 
 
 def test_a_cloud_waits_for_the_odometry_logged_after_it(tmp_path, rng):

@@ -147,6 +147,7 @@ def test_reads_rosbags_style_objects():
     ('timestamp', '<f8', 1.0, False),     # a driver writing offsets into `timestamp`
     ('time', '<f4', 1.0, False),          # Velodyne: seconds after the header stamp
     ('t', '<u4', 1e-9, False),            # Ouster: nanoseconds after the header stamp
+    ('offset_time', '<u4', 1e-9, False),  # Livox CustomMsg as PointCloud2: ns after stamp
 ])
 def test_point_times_of_common_drivers(field, dtype, scale, absolute, rng):
     n, stamp = 40, 1_700_000_000_500_000_000

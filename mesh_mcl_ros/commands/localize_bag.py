@@ -103,7 +103,7 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
     Raises:
         BagError: the bag lacks the points or the odometry topic.
     """
-    from mesh_mcl_ros.ros.bag_io import BagReader
+    from mesh_mcl_ros.ros.bag_io import BagReader, ODOMETRY
     from mesh_mcl_ros.ros.pointcloud2 import PointCloudError, read_xyz_time
     from mesh_mcl_ros.ros.readers import odometry_from_msg, stamp_s
 
@@ -117,6 +117,11 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
             if topic not in bag.topics:
                 raise BagError(f'bag {bag_path} has no topic {topic} (it has '
                                f'{sorted(bag.topics)}); use --points-topic / --odom-topic')
+        if bag.topics[odom_topic] != ODOMETRY:
+            raise BagError(f'{odom_topic} holds {bag.topics[odom_topic]}, not {ODOMETRY}: '
+                           '--odom-topic must name an odometry topic (odom -> base with its '
+                           'frames); the topics of that type: '
+                           f'{sorted(t for t, k in bag.topics.items() if k == ODOMETRY)}')
         total = bag.count(points_topic) + bag.count(odom_topic)
         # a cloud waits until odometry past its last point has been read (LiDAR / IMU
         # odometry is logged after the scan it used), at most MAX_PENDING_CLOUDS of them

@@ -264,10 +264,11 @@ class BagReader:
     def __enter__(self) -> BagReader:
         from rosbags.highlevel import AnyReader
 
-        self._any = AnyReader(self.paths, default_typestore=_typestore(self.fmt))
-        try:
+        try:   # (a folder of .mcap files without metadata.yaml fails already here)
+            self._any = AnyReader(self.paths, default_typestore=_typestore(self.fmt))
             self._any.open()
         except Exception as exc:
+            self._any = None
             raise BagError(f'cannot open bag {", ".join(map(str, self.paths))}: {exc}') \
                 from None
         return self

@@ -260,9 +260,12 @@ def read_xyz(msg: Any, return_mask: bool = False) -> np.ndarray:
 #: Per-point time fields of common drivers: name -> (seconds per unit, absolute?). Hesai
 #: (PandarXT): ``timestamp`` float64 absolute seconds; Livox: ``timestamp`` float64 absolute
 #: nanoseconds; Velodyne: ``time`` float32 seconds after the header stamp; Ouster: ``t``
-#: uint32 nanoseconds after the header stamp. A ``timestamp`` is read in whichever of
-#: absolute seconds, absolute nanoseconds or seconds after the stamp lands nearest the stamp.
-TIME_FIELDS = {'timestamp': (1.0, True), 'time': (1.0, False), 't': (1e-9, False)}
+#: uint32 nanoseconds after the header stamp; Livox ``CustomMsg`` converted to PointCloud2:
+#: ``offset_time`` uint32 nanoseconds after the header stamp. A ``timestamp`` is read in
+#: whichever of absolute seconds, absolute nanoseconds or seconds after the stamp lands
+#: nearest the stamp.
+TIME_FIELDS = {'timestamp': (1.0, True), 'time': (1.0, False), 't': (1e-9, False),
+               'offset_time': (1e-9, False)}
 #: Point times further than this from the header stamp (median), or spanning more than this,
 #: are on another clock or in another unit (a LiDAR not synchronised with the host): they are
 #: ignored (no de-skew) rather than trusted to move every point by the clock offset times
