@@ -635,7 +635,8 @@ class NodeConfig:
     #: Empty: taken from the odometry message.
     odom_frame_id: str = ''
     base_frame_id: str = ''
-    #: Broadcast ``global_frame_id`` -> odom on ``/tf`` after every update, as nav2_amcl does
+    #: Broadcast ``global_frame_id`` -> odom on ``/tf`` after every update (and the last one
+    #: again, re-stamped, at every cloud between updates), as nav2_amcl does
     #: (needs ``tf2_msgs``, i.e. a sourced ROS 2 install; without it the node says so once).
     tf_broadcast: bool = True
     #: The broadcast transform is stamped this far after the cloud, so that TF lookups up to

@@ -6,7 +6,8 @@ scan alone. :func:`locate` searches the whole building with the same pieces the 
 
 1. candidate headings (after levelling the scan, :func:`level`): the wall-based heading
    search (``model.heading``; the mesh's wall histogram against the scan's), or
-   ``locate.uniform_yaws`` evenly spaced yaws when the scan shows too few walls;
+   ``locate.uniform_yaws`` evenly spaced yaws when the scan shows too few walls (or the
+   mesh's walls face every way);
 2. candidate positions: without a model, every standable floor cell (``mesh.floors``, thinned
    to ``locate.grid_m``) at every sensor height from ``poses.height_min_m`` to
    ``poses.height_max_m``; with a model (the paper's observation model, an exported ``.pt``),

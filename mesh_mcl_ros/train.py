@@ -4,8 +4,9 @@ epoch, data simulated from the mesh only).
 One :class:`Trainer` run writes into its output folder:
 
 * ``config.yaml`` -- the resolved config;
-* ``checkpoint.pt`` -- after every epoch (atomic: temporary file + ``os.replace``): model,
-  optimizer, torch RNG states, next epoch, history, config, mesh fingerprint. ``--resume``
+* ``checkpoint.pt`` -- every ``train.checkpoint_every`` epochs (atomic: fsynced temporary
+  file + ``os.replace``): model, optimizer, torch RNG state and each rank's CUDA one, next
+  epoch, history, config, mesh fingerprint. ``--resume``
   continues from it exactly: the data of epoch ``e`` depend only on ``(train.seed, rank, e,
   step)`` (``mesh_mcl_ros.data``) and the torch RNG stream (dropout, diffusion noise) is
   restored, so a resumed run reproduces the uninterrupted run's weights;

@@ -101,7 +101,8 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
     Malformed clouds are counted and skipped, as in the node.
 
     Raises:
-        BagError: the bag lacks the points or the odometry topic.
+        BagError: the bag lacks the points or the odometry topic, or ``odom_topic`` is not
+            nav_msgs/Odometry.
     """
     from mesh_mcl_ros.ros.bag_io import BagReader, ODOMETRY
     from mesh_mcl_ros.ros.pointcloud2 import PointCloudError, read_xyz_time

@@ -34,8 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--steps-per-epoch', type=int, help='shortcut for train.steps_per_epoch')
     p.add_argument('--resume', action='store_true', help='continue from DIR/checkpoint.pt')
     p.add_argument('--overwrite', action='store_true',
-                   help='start anew in a DIR that holds a training run (its checkpoint, log '
-                   'and model are replaced; without this, such a DIR is refused)')
+                   help='start anew in a DIR that holds a training run (its checkpoint, model, '
+                   'log and curve are removed once the mesh loads, the scan cache stays; '
+                   'without this, such a DIR is refused)')
     p.add_argument('--json', action='store_true', help='print a JSON summary on stdout')
     p.set_defaults(func=run)
 

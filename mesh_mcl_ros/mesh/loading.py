@@ -4,7 +4,8 @@ Every mesh returned is one :class:`trimesh.Trimesh` in metres with z up. Mesh fi
 multiplied by ``mesh.scale`` (their unit in metres) and turned onto z up from ``mesh.up_axis``:
 ``auto`` reads glTF/GLB as y up (the glTF 2.0 specification's axes, what Blender and most
 BIM viewers write) and everything else as z up (PLY/OBJ/STL carry no axis convention; most
-scanning and BIM tools write z up). :func:`save_mesh` writes glTF/GLB y up in turn, so the
+scanning and BIM tools write z up; one read z up that looks y up is warned about,
+:func:`warn_if_y_up`). :func:`save_mesh` writes glTF/GLB y up in turn, so the
 round trip is exact. IFC files are converted by ifcopenshell from their declared length unit
 and are z up by definition, so both options must stay at their defaults for them.
 """
@@ -142,7 +143,7 @@ def warn_if_y_up(mesh: trimesh.Trimesh, name: str = 'mesh') -> bool:
 
 
 def check_mesh(mesh: trimesh.Trimesh, name: str = 'mesh') -> None:
-    """Refuse meshes unusable as a map: empty, non-finite, or apparently in millimetres.
+    """Refuse meshes unusable as a map: empty, non-finite, or apparently in mm or cm.
 
     Raises:
         MeshLoadError: with a message saying how to fix the file.

@@ -22,8 +22,9 @@ into the map's yaw (``canonicalize``), and the yaw is searched at run time:
    Manhattan building, hence 4 candidates; 3 for a hexagonal hall, hence 6; 6 for a
    Manhattan building with a wing at 30 degrees, hence 12), at most
    :data:`MAX_AUTO_CANDIDATES`;
-3. a scan with too few wall normals (a sensor in the open, against one wall) falls back to
-   ``num_uniform`` evenly spaced yaws.
+3. a scan with too few wall normals (a sensor in the open, against one wall), or a mesh whose
+   wall histogram is empty or flat (a round room), falls back to ``num_uniform`` evenly
+   spaced yaws.
 
 A wall seen by the sensor at direction ``theta`` lies at ``theta + yaw`` in the map, so the
 scan's histogram is the mesh's shifted by ``-yaw`` and the correlation peaks at ``yaw``.

@@ -20,7 +20,8 @@ it in a one-slot queue (a cloud still waiting there when the next arrives is cou
 dropped); a worker thread runs :meth:`Localizer.process` and publishes. Malformed input is
 logged (throttled) and skipped: the node never dies on input. After every update the
 ``node.global_frame_id`` -> odom transform goes out on ``/tf`` (``node.tf_broadcast``, stamped
-``node.transform_tolerance_s`` after the cloud, as nav2_amcl does) when ``tf2_msgs`` can be
+``node.transform_tolerance_s`` after the cloud, as nav2_amcl does; a cloud that does not
+update re-sends the last one stamped after itself) when ``tf2_msgs`` can be
 imported -- a sourced ROS 2 install; the PyPI wheels of this venv lack it, and then the node
 says so once and consumers use ``pose``.
 """

@@ -11,7 +11,8 @@
 
 Removing partitions and changing doors needs the layout that :func:`build_world` stores in
 ``mesh.metadata``; any other mesh (a file) gets clutter and added partitions only. Placement
-works on the floor points of the mesh (:func:`mesh_mcl_ros.mesh.find_floors`), so it is the
+works on the floor points of the mesh (:func:`mesh_mcl_ros.mesh.find_floors`, with the map's
+``floors.*``; a mesh with no storey gets a WorldError), so it is the
 same for every mesh: an item goes where its footprint grown by PASSAGE_M is free floor of one
 storey with room above it, away from stairs, doors and shafts. Hence no item stands in a wall,
 between two items or an item and a wall there is always PASSAGE_M of floor (a passage is never
