@@ -566,6 +566,11 @@ class EvalConfig:
     #: Recall radii: the paper's four, then the registration's scale (issue 11).
     recall_radii_m: list[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5, 0.25,
                                                                  0.1])
+    #: ``localize-bag`` scores an estimate only where the ground-truth samples around its
+    #: stamp are at most this far apart, seconds (sparse ground truth -- control points, a
+    #: total station losing its prism -- would otherwise be interpolated along a straight
+    #: line the robot did not walk). 0: no limit.
+    gt_max_gap_s: float = 1.0
     reinit_every: int = 10
     #: ScanContext++ database size (paper: 1000 simulated scans).
     scancontext_db_size: int = 1000

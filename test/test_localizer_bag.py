@@ -118,3 +118,29 @@ def test_a_cloud_waits_for_the_odometry_logged_after_it(tmp_path, rng):
     result = localize(path, loc)
     assert len(covered) >= 10 and all(covered[:-1])     # the last: the bag ended first
     assert result.counters.dropped_no_odom == 0
+
+
+def test_estimates_in_a_ground_truth_gap_are_not_scored():
+    """Sparse ground truth (here 0-4 s, then nothing until 9 s, given out of order): the
+    estimates between are not scored against a straight line the robot did not walk; the
+    estimates themselves follow the true, bent path, so scoring them would show errors."""
+    from mesh_mcl_ros.commands.localize_bag import BagRun
+    from mesh_mcl_ros.errors import InputError
+    from mesh_mcl_ros.localizer import Counters
+
+    def path(t):        # out along x for 5 s, then along y
+        return np.stack([np.minimum(t, 5.0), np.maximum(t - 5.0, 0.0), np.zeros_like(t)], 1)
+
+    gt_t = np.concatenate([np.arange(0.0, 4.01, 0.5), np.arange(9.0, 10.01, 0.5)])[::-1]
+    gt_p = geometry.make_pose(path(gt_t), geometry.quat_from_yaw(np.zeros(len(gt_t))))
+    t = np.arange(0.0, 10.01, 1.0)
+    run = BagRun(t, geometry.make_pose(path(t), geometry.quat_from_yaw(np.zeros(len(t)))),
+                 np.ones(len(t), bool), np.zeros(len(t)), Counters())
+    kept = score(run, gt_t, gt_p, [1.0], max_gap_s=1.0)
+    assert (kept['scored'], kept['unscored_gap']) == (7, 4)       # 0-4 s and 9-10 s
+    assert kept['recall@1'] == 1.0
+    every = score(run, gt_t, gt_p, [1.0])                          # no limit: the chord
+    assert every['scored'] == 11 and every['recall@1'] < 1.0
+    with pytest.raises(InputError, match='gt_max_gap_s'):
+        score(BagRun(t[5:8], run.poses[5:8], run.converged[5:8], run.model_latency_ms[5:8],
+                     Counters()), gt_t, gt_p, [1.0], max_gap_s=1.0)

@@ -173,17 +173,31 @@ def localize(bag_path: str | Path | list, localizer: Localizer, points_topic: st
 
 
 def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
-          radii_m: list[float]) -> dict:
-    """Metrics of the estimates against ground truth interpolated at their stamps (only
-    estimates inside the ground truth's time span count)."""
+          radii_m: list[float], max_gap_s: float = 0.0) -> dict:
+    """Metrics of the estimates against ground truth interpolated at their stamps: only
+    estimates inside the ground truth's time span count, and with ``max_gap_s`` > 0 only
+    those whose two neighbouring ground-truth samples are at most that far apart
+    (``eval.gt_max_gap_s``; the others are counted in ``unscored_gap``)."""
     from mesh_mcl_ros.metrics import (position_errors, summarize_errors, summarize_yaw,
                                       yaw_errors_deg)
 
     gt_stamps = np.asarray(gt_stamps, float)
+    order = np.argsort(gt_stamps, kind='stable')     # a file need not be sorted
+    gt_stamps, gt_poses = gt_stamps[order], np.asarray(gt_poses, float)[order]
     inside = (result.stamps >= gt_stamps.min()) & (result.stamps <= gt_stamps.max())
     if not inside.any():
         raise InputError('no estimate lies within the ground truth time span; check that '
                          'the ground truth and the bag use the same clock')
+    gap = np.zeros(len(result.stamps), bool)
+    if max_gap_s > 0 and len(gt_stamps) > 1:
+        after = np.clip(np.searchsorted(gt_stamps, result.stamps), 1, len(gt_stamps) - 1)
+        on_sample = (gt_stamps[after] == result.stamps) | (gt_stamps[after - 1] == result.stamps)
+        gap = inside & ~on_sample & (gt_stamps[after] - gt_stamps[after - 1] > max_gap_s)
+        inside &= ~gap
+        if not inside.any():
+            raise InputError(f'every estimate falls in a ground-truth gap longer than '
+                             f'eval.gt_max_gap_s = {max_gap_s} s; raise it for sparse '
+                             'ground truth, or 0 for no limit')
     t = result.stamps[inside]
     truth = np.stack([np.interp(t, gt_stamps, gt_poses[:, i]) for i in range(3)], axis=1)
     errors = position_errors(result.poses[inside, :3], truth)
@@ -192,6 +206,7 @@ def score(result: BagRun, gt_stamps: np.ndarray, gt_poses: np.ndarray,
     out.update(summarize_yaw(yaw_errors_deg(geometry.yaw_of(result.poses[inside, 3:]),
                                             true_yaw)))
     out['scored'] = int(inside.sum())
+    out['unscored_gap'] = int(gap.sum())
     out['final_error_m'] = float(errors[-1])
     return out
 
@@ -221,7 +236,8 @@ def run(args: argparse.Namespace) -> int:
         'trajectory': str(out / 'estimate.tum'), 'metrics': None,
     }
     if gt is not None and len(result.stamps):
-        summary['metrics'] = score(result, gt[0], gt[1], cfg.eval.recall_radii_m)
+        summary['metrics'] = score(result, gt[0], gt[1], cfg.eval.recall_radii_m,
+                                   cfg.eval.gt_max_gap_s)
     why = result.explain()
     summary['dropped'] = why
     cfg.dump(out / 'config.yaml')
