@@ -56,7 +56,7 @@ from mesh_mcl_ros.model.candidates import prune, run_candidates
 from mesh_mcl_ros.model.export import build_metadata, export_model
 from mesh_mcl_ros.model.heading import heading_candidates, wrap
 from mesh_mcl_ros.model.mog import MoG
-from mesh_mcl_ros.model.network import build_model, count_parameters
+from mesh_mcl_ros.model.network import build_model, count_parameters, FAR_FROM_ORIGIN_M
 from mesh_mcl_ros.model.precision import autocast, resolve_precision
 
 log = logging.getLogger(__name__)
@@ -165,11 +165,6 @@ def normalization_of(bounds: np.ndarray) -> tuple[np.ndarray, float]:
     and half its largest side (``mesh_mcl_ros.model.network``)."""
     b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
     return (b[0] + b[1]) / 2.0, float(max((b[1] - b[0]).max() / 2.0, 1e-3))
-
-
-#: Map coordinates farther than this from the origin (metres) lose precision in the network's
-#: float32 positions: the float32 spacing at 2.6e6 m (Swiss LV95) is 0.25 m, at 1e5 m 0.008 m.
-FAR_FROM_ORIGIN_M = 1e5
 
 
 def warn_far_from_origin(center: np.ndarray) -> bool:

@@ -221,3 +221,21 @@ def test_predict_rejects_bad_input(exported):
     big = np.random.default_rng(1).normal(size=(5000, 3)).astype(np.float32) + 2.0
     sub = model.prepare(big)
     assert len(np.unique(sub, axis=0)) == 256  # a subset without replacement
+
+
+def test_loading_a_model_of_a_georeferenced_mesh_warns(tmp_path, caplog):
+    """The network's positions are float32: a model trained on a mesh far from the origin
+    (survey coordinates) is warned about when it is loaded, not only when it was trained."""
+    from mesh_mcl_ros.config import Config
+    from mesh_mcl_ros.model import build_metadata, build_model, export_model, ObservationModel
+    from test_model import tiny_model_config
+
+    cfg = Config()
+    cfg.model = tiny_model_config()
+    for center, warned in (([2.6e6, 1.2e6, 400.0], True), ([12.0, -3.0, 1.0], False)):
+        caplog.clear()
+        path = export_model(build_model(cfg.model), tmp_path / f'm{int(warned)}.pt',
+                            build_metadata(cfg, 'f' * 64, 100.0, center, 10.0))
+        caplog.set_level('WARNING')
+        ObservationModel.load(path, warmup=False)
+        assert ('0.25 m apart there' in caplog.text) == warned

@@ -38,6 +38,11 @@ from mesh_mcl_ros.model.losses import (best_component_nll, confidence_nll, mog_n
                                        wrong_heading_nll)
 from mesh_mcl_ros.model.pointnet2 import PointNet2Encoder
 
+#: Map coordinates farther than this from the origin (metres) lose precision in the
+#: network's float32 positions: the float32 spacing at 2.6e6 m (Swiss LV95) is 0.25 m, at
+#: 1e5 m 0.008 m (training and loading a model warn beyond it).
+FAR_FROM_ORIGIN_M = 1e5
+
 Outputs = Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 
 #: Values of ``model.head``.

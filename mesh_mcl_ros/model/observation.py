@@ -30,6 +30,7 @@ re-weighted by how well the scan fits the mesh at their poses (:mod:`mesh_mcl_ro
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Sequence
 
@@ -43,6 +44,7 @@ from mesh_mcl_ros.model.candidates import prune, run_candidates
 from mesh_mcl_ros.model.grouping import group_cloud
 from mesh_mcl_ros.model.heading import heading_candidates
 from mesh_mcl_ros.model.mog import MoG
+from mesh_mcl_ros.model.network import FAR_FROM_ORIGIN_M
 from mesh_mcl_ros.model.precision import autocast, resolve_precision
 from mesh_mcl_ros.model.verify import verify
 
@@ -132,6 +134,14 @@ class ObservationModel:
                 '--mesh ...") or load the mesh the model was trained on (for an IFC file also '
                 'with the mesh.* settings of its training: ifc_exclude, ifc_doors, '
                 'ifc_orient)')
+        center = (meta.get('normalization') or {}).get('center')
+        if center is not None and float(np.abs(np.asarray(center, float)).max()) \
+                > FAR_FROM_ORIGIN_M:
+            far = float(np.abs(np.asarray(center, float)).max())
+            logging.getLogger(__name__).warning(
+                '%s was trained on a mesh %.0f m from the origin: its positions are float32, '
+                '%.2f m apart there; shift the mesh near the origin and retrain', path, far,
+                float(np.spacing(np.float32(far))))
         model = cls(module, meta, precision=precision, device=device, seed=seed,
                     threads=threads, mesh_map=mesh_map)
         if warmup:
