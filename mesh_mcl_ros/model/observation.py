@@ -135,9 +135,8 @@ class ObservationModel:
                 'with the mesh.* settings of its training: ifc_exclude, ifc_doors, '
                 'ifc_orient)')
         center = (meta.get('normalization') or {}).get('center')
-        if center is not None and float(np.abs(np.asarray(center, float)).max()) \
-                > FAR_FROM_ORIGIN_M:
-            far = float(np.abs(np.asarray(center, float)).max())
+        far = 0.0 if center is None else float(np.abs(np.asarray(center, float)).max())
+        if far > FAR_FROM_ORIGIN_M:
             logging.getLogger(__name__).warning(
                 '%s was trained on a mesh %.0f m from the origin: its positions are float32, '
                 '%.2f m apart there; shift the mesh near the origin and retrain', path, far,
