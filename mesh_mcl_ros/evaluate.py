@@ -148,6 +148,10 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
     no place-recognition row and no paper-filter row -- map-mode MCL and recovery only
     (``<name>+map``), and ``meta.search`` (searches, seconds, how often the searched scan's
     best hypothesis was right).
+
+    Ctrl-C (KeyboardInterrupt) keeps what is finished: the methods done before it are
+    returned, the interrupted one and those after it are named in ``meta.missing`` and
+    ``meta.interrupted`` names the first; with none finished it propagates.
     """
     t0 = time.perf_counter()
     ev = cfg.eval
@@ -175,57 +179,75 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
 
     pr, betas, cont, reinit, recovery, places = {}, {}, {}, {}, {}, {}
     map_cont, map_reinit, map_recovery = {}, {}, {}
+    interrupted = None     # Ctrl-C: the methods finished before it are kept
     for method in methods:
         name = method.name
-        preds = predict_all(method, sequences, progress)
-        pr[name] = place_errors(preds, sequences)
-        places[name] = np.concatenate(preds.places)
-        betas[name] = preds.betas()
-        # the paper's filter (MoG weights only), then -- filter.map_likelihood -- map mode
-        for mesh_map, c, r, rec, key in (
-                (None, cont, reinit, recovery, name),
-                (map_building.mesh_map, map_cont, map_reinit, map_recovery,
-                 name + MAP_SUFFIX)):
-            if mesh_map is not None and not cfg.filter.map_likelihood:
-                continue
-            c[key] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
-                              snap_steps if key == snap_method else None, progress, mesh_map)
-            r[key] = run_mode(method, preds, sequences, cfg, sampler, seed, ev.reinit_every,
-                              progress=progress, mesh_map=mesh_map)
-            rec[key] = {
-                label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed, k,
-                                    progress, mesh_map)
-                for label, k in (('with_injection', cfg.filter.inject_k),
-                                 ('without_injection', 0))
-            }
+        try:
+            preds = predict_all(method, sequences, progress)
+            pr[name] = place_errors(preds, sequences)
+            places[name] = np.concatenate(preds.places)
+            betas[name] = preds.betas()
+            # the paper's filter (MoG weights only), then -- filter.map_likelihood -- map mode
+            for mesh_map, c, r, rec, key in (
+                    (None, cont, reinit, recovery, name),
+                    (map_building.mesh_map, map_cont, map_reinit, map_recovery,
+                     name + MAP_SUFFIX)):
+                if mesh_map is not None and not cfg.filter.map_likelihood:
+                    continue
+                c[key] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
+                                  snap_steps if key == snap_method else None, progress,
+                                  mesh_map)
+                r[key] = run_mode(method, preds, sequences, cfg, sampler, seed,
+                                  ev.reinit_every, progress=progress, mesh_map=mesh_map)
+                rec[key] = {
+                    label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed,
+                                        k, progress, mesh_map)
+                    for label, k in (('with_injection', cfg.filter.inject_k),
+                                     ('without_injection', 0))
+                }
+        except KeyboardInterrupt:
+            interrupted = name
+            break
         log.info('%s: place recognition mean error %.2f m, continuous %.2f m%s', name,
                  float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())),
                  f', map mode {float(np.mean(map_cont[name + MAP_SUFFIX].all_errors())):.2f} m'
                  if name + MAP_SUFFIX in map_cont else '')
-    if search is not None:
+    if search is not None and interrupted is None:
         key, mesh_map, preds = search.name + MAP_SUFFIX, map_building.mesh_map, \
             no_predictions(sequences)
-        map_cont[key] = run_mode(search, preds, sequences, cfg, sampler, seed, None,
-                                 snap_steps if key == snap_method else None, progress,
-                                 mesh_map)
-        map_reinit[key] = run_mode(search, preds, sequences, cfg, sampler, seed,
-                                   ev.reinit_every, progress=progress, mesh_map=mesh_map)
-        map_recovery[key] = {
-            label: run_recovery(search, preds, sequences, trials, cfg, sampler, seed, k,
-                                progress, mesh_map)
-            for label, k in (('with_injection', cfg.filter.inject_k),
-                             ('without_injection', 0))}
-        log.info('%s: map mode continuous %.2f m', search.name,
-                 float(np.mean(map_cont[key].all_errors())))
+        try:
+            map_cont[key] = run_mode(search, preds, sequences, cfg, sampler, seed, None,
+                                     snap_steps if key == snap_method else None, progress,
+                                     mesh_map)
+            map_reinit[key] = run_mode(search, preds, sequences, cfg, sampler, seed,
+                                       ev.reinit_every, progress=progress, mesh_map=mesh_map)
+            map_recovery[key] = {
+                label: run_recovery(search, preds, sequences, trials, cfg, sampler, seed, k,
+                                    progress, mesh_map)
+                for label, k in (('with_injection', cfg.filter.inject_k),
+                                 ('without_injection', 0))}
+            log.info('%s: map mode continuous %.2f m', search.name,
+                     float(np.mean(map_cont[key].all_errors())))
+        except KeyboardInterrupt:
+            interrupted = search.name
+    missing = dict(missing or {})
+    if interrupted is not None:
+        order = [m.name for m in methods] + ([search.name] if search is not None else [])
+        lost = _drop_interrupted(order, interrupted, missing, pr, places, betas, cont, reinit,
+                                 recovery, map_cont, map_reinit, map_recovery)
+        if search is not None and search.name in lost:
+            search = None
+        if snap_method not in cont and snap_method not in map_cont:
+            snap_method, snap_plan = next(iter([*cont, *map_cont])), {}
     cont.update(map_cont)
     reinit.update(map_reinit)
     recovery.update(map_recovery)
 
-    names = [m.name for m in methods]
+    names = [m.name for m in methods if m.name in pr]
     info = {
         'seed': seed,
         'methods': names + ([search.name] if search is not None else []),
-        'missing': dict(missing or {}),
+        'missing': missing,
         'num_trajectories': len(sequences),
         'steps_per_trajectory': [len(s) for s in sequences],
         'num_queries': int(sum(len(s) for s in sequences)),
@@ -244,12 +266,35 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         'scancontext_heading': bool(ev.scancontext_heading),
         'elapsed_s': round(time.perf_counter() - t0, 2),
     }
+    if interrupted is not None:
+        info['interrupted'] = interrupted
     if search is not None and hasattr(search.seeder, 'summary'):
         info['search'] = search.seeder.summary(sequences)
     info.update(meta or {})
     return EvaluationResult(names, list(ev.recall_radii_m), pr, betas, cont, reinit, recovery,
                             query_positions(sequences), sequences, snap_method, snap_plan,
                             info, places, heights, cfg.poses.height_mean_m)
+
+
+def _drop_interrupted(order: list[str], interrupted: str, missing: dict[str, str],
+                      *tables: dict) -> list[str]:
+    """Ctrl-C during method ``interrupted``: remove its partial rows (and the
+    ``+map`` ones) and those of the methods after it in ``order`` from ``tables``, name them
+    in ``missing``, and return them; re-raise KeyboardInterrupt if no method finished."""
+    lost = order[order.index(interrupted):]
+    for table in tables:
+        for m in lost:
+            table.pop(m, None)
+            table.pop(m + MAP_SUFFIX, None)
+    if not any(tables):
+        raise KeyboardInterrupt
+    for m in lost:
+        missing[m] = (f'interrupted (Ctrl-C) {"while" if m == interrupted else "before"} it '
+                      'ran; evaluate it in a second call and join the two with '
+                      'results_page --add')
+    log.warning('interrupted during %s: keeping the finished %s', interrupted,
+                ', '.join(m for m in order if m not in lost))
+    return lost
 
 
 def quick_config(cfg: Config) -> Config:

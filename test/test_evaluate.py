@@ -338,3 +338,45 @@ def test_walk_errors_mark_the_steps_on_a_wrong_storey():
     assert steps.tolist() == [1, 2, 3]
     assert errors == pytest.approx([np.hypot(0.2, STOREY), 0.0, STOREY])
     assert wrong.tolist() == [True, False, True]
+
+
+class InterruptedSource:
+    """Ctrl-C arrives after ``after`` predictions of this method."""
+
+    def __init__(self, inner, after: int) -> None:
+        self.inner, self.after, self.calls = inner, after, 0
+
+    def predict(self, points: np.ndarray) -> MoG:
+        self.calls += 1
+        if self.calls > self.after:
+            raise KeyboardInterrupt
+        return self.inner.predict(points)
+
+
+def test_ctrl_c_keeps_the_finished_methods_rows(setup, tmp_path):
+    cfg, building, sequences, full = setup
+    sources = {'decoder_conf': InterruptedSource(OracleSource(sequences), after=7),
+               'random': UselessSource(building, np.random.default_rng(3))}
+    result = evaluate(building, sequences, sources, cfg, seed=5,
+                      missing={'diffusion': 'no file'}, progress=False)
+    out, ref = result.to_json(), full.to_json()
+    assert result.methods == ['random']
+    assert out['meta']['interrupted'] == 'decoder_conf'
+    assert 'interrupted (Ctrl-C) while it ran' in out['meta']['missing']['decoder_conf']
+    assert out['meta']['missing']['diffusion'] == 'no file'
+    # what is kept is what the uninterrupted call gives, to the last digit; nothing partial
+    assert out['place_recognition'] == {'random': ref['place_recognition']['random']}
+    assert out['mcl']['continuous'] == {k: ref['mcl']['continuous'][k]
+                                        for k in ('random', 'random+map')}
+    assert set(out['recovery']) == {'random', 'random+map'}
+    assert result.snapshot_method == 'random' and result.snapshot_plan == {}
+    pngs = write_plots(tmp_path, result, building, cfg)     # the figures still draw
+    assert 'recall_curves.png' in pngs and not any(p.startswith('particles') for p in pngs)
+
+
+def test_ctrl_c_before_any_method_finished_propagates(setup):
+    cfg, building, sequences, _ = setup
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(building, sequences,
+                 {'decoder_conf': InterruptedSource(OracleSource(sequences), after=0)}, cfg,
+                 seed=5, progress=False)

@@ -137,3 +137,34 @@ def test_a_failing_figure_keeps_the_numbers_and_a_bad_level_is_refused_first(
     monkeypatch.setattr(command, 'build_sources', broken)     # must not be reached
     assert cli.main(['evaluate', '--mesh', str(mesh_path), '--as-built', 'medium']) == 1
     assert "must be one of none, light, heavy, got 'medium'" in capsys.readouterr().err
+
+
+def test_ctrl_c_writes_the_finished_rows_and_exits_130(files, capsys, monkeypatch, tmp_path):
+    """Ctrl-C during the model's runs: the baselines' rows (finished first) are written to
+    results.json and tables.md, the model is named as interrupted, the exit status is 130."""
+    from mesh_mcl_ros.commands import evaluate as command
+
+    d, mesh_path, conf, _ = files
+    real = command.build_sources
+
+    class Stopped:
+        def predict_batch(self, clouds):
+            raise KeyboardInterrupt
+
+    def interrupting(*args):
+        sources, missing = real(*args)
+        assert 'decoder_conf' in sources
+        sources['decoder_conf'] = Stopped()
+        return sources, missing
+
+    monkeypatch.setattr(command, 'build_sources', interrupting)
+    out = tmp_path / 'run'
+    assert cli.main(['evaluate', '--mesh', str(mesh_path), '--model', str(conf), '--quick',
+                     '--steps', '10', '--trajectories', '1', '--as-built', 'none',
+                     '--out', str(out), '--json', '--no-plots', '--set', *RUN]) == 130
+    results = json.loads((out / 'results.json').read_text())
+    assert set(results['place_recognition']) == {'random', 'scancontext'}
+    assert results['meta']['interrupted'] == 'decoder_conf'
+    assert 'Ctrl-C' in results['meta']['missing']['decoder_conf']
+    assert json.loads(capsys.readouterr().out) == results
+    assert '- decoder_conf: interrupted (Ctrl-C)' in (out / 'tables.md').read_text()

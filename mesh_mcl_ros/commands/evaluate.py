@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 #: Seed sub-streams of the command (``numpy.random.default_rng([seed, TAG])``).
 SEQUENCE_STREAM = 10
 BASELINE_STREAM = 11
+#: Exit status after Ctrl-C once the finished methods' rows are written (128 + SIGINT).
+INTERRUPTED_EXIT = 130
 #: Why a model-backed method is absent when no file provides it.
 MISSING_REASONS = {
     'diffusion': 'no diffusion model given (pass --diffusion FILE)',
@@ -217,6 +219,10 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write('\n')
     else:
         sys.stdout.write(tables_markdown(results, dataset))
+    if 'interrupted' in results['meta']:
+        log.warning('interrupted (Ctrl-C) during %s: the rows of the methods finished before '
+                    'it are written; meta.missing names the rest', results['meta']['interrupted'])
+        return INTERRUPTED_EXIT
     return 0
 
 
