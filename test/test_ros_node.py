@@ -477,6 +477,34 @@ def test_initial_pose_parameters_place_the_particles():
             drv.close()
 
 
+def test_an_initial_pose_queued_at_deactivation_applies_at_the_next_activation():
+    """A pose sent (RViz) just before a deactivation, not yet taken by the worker, is kept
+    and applied when the node is activated again -- not dropped with the queued clouds."""
+    stamps, base = walk(2.0, still=True)
+    with ros_context() as ctx:
+        node, _ = make_node(ctx, stamps, base, small_overrides())
+        drv = Driver(ctx, node)
+        try:
+            pose = geometry.make_pose([4.0, 1.0, 0.0], geometry.quat_from_yaw(-0.5))
+            want = geometry.compose(pose, EXTRINSIC)
+
+            def near() -> bool:
+                p = node.localizer.filter.particles
+                return float(np.median(np.linalg.norm(p[:, :2] - want[:2], axis=1))) < 1.0
+            assert not near()
+            with node._cond:         # the worker cannot take it before the deactivation
+                node._request(('initialpose', pose, None))
+                node._request(('nomotion',))
+                node.trigger_deactivate()
+            time.sleep(0.5)
+            assert not near()
+            node.trigger_activate()
+            assert drv.spin_until(near)
+            assert node._held == []
+        finally:
+            drv.close()
+
+
 def test_parameters_set_while_unconfigured_apply_at_configure_and_are_refused_after():
     """Config parameters are read at configure: set while unconfigured they take effect
     there; set while configured they are refused (not silently ignored)."""

@@ -67,6 +67,8 @@ WARN_THROTTLE_S = 5.0
 WORKER_WAIT_S = 0.2
 #: destroy_node waits this long for the worker to finish an update, seconds.
 WORKER_JOIN_S = 10.0
+#: Requests a deactivation keeps for the next activation (they set the particles).
+HELD_REQUESTS = ('initialpose', 'reinitialize')
 DIAGNOSTIC_NAME = 'mesh_mcl_localizer: localization'
 
 #: A core factory: ``(config, logger) -> Localizer`` (:class:`CoreFactory` by default).
@@ -116,6 +118,9 @@ class LocalizerNode(LifecycleNode):
         #: (stamp ns, points, receive time, per-point times s or None)
         self._slot: Optional[tuple[int, np.ndarray, float, Optional[np.ndarray]]] = None
         self._requests: list[tuple[Any, ...]] = []
+        #: initial pose / re-initialisation requests accepted while active but not yet
+        #: applied when the node deactivated: applied at the next activation, not lost
+        self._held: list[tuple[Any, ...]] = []
         #: the running worker's stop flag (each worker its own: one still finishing a long
         #: search after a cleanup must not be restarted by the next configure's worker)
         self._stop = threading.Event()
@@ -200,6 +205,13 @@ class LocalizerNode(LifecycleNode):
             self.publish_map_mesh()
         except Exception:          # a picture for RViz: never worth failing the activation
             self.get_logger().error('map_mesh not published:\n' + traceback.format_exc())
+        with self._cond:
+            held, self._held = self._held, []
+        for req in held:
+            self._request(req)
+        if held:
+            self.get_logger().info(f'applying {len(held)} request(s) received before the '
+                                   'last deactivation: ' + ', '.join(r[0] for r in held))
         ip = self.config.initial_pose
         if ip.set and not self._initial_pose_applied:
             from mesh_mcl_ros import geometry
@@ -229,6 +241,7 @@ class LocalizerNode(LifecycleNode):
                 setattr(self, name, None)
         self.localizer = None
         self.last_update = None
+        self._held = []            # they were meant for the localizer just dropped
         # a configure after this builds a new Localizer: the parameter pose applies again
         self._initial_pose_applied = False
         self._tf_stamp_ns = -1
@@ -251,7 +264,10 @@ class LocalizerNode(LifecycleNode):
         self._inputs = []
         with self._cond:
             self._slot = None
-            self._requests = []        # nothing left for the worker to publish while inactive
+            # nothing left for the worker to publish while inactive; the pose requests the
+            # user sent are kept for the next activation (a no-motion update is not)
+            self._held += [r for r in self._requests if r[0] in HELD_REQUESTS]
+            self._requests = []
 
     def _stop_worker(self) -> None:
         with self._cond:
