@@ -155,3 +155,18 @@ def test_tables_bold_the_best_paper_filter_row_and_the_best_map_row_apart(halves
     conf = lines['Transformer Decoder w/ Confidence Pred.']
     assert f"**{cont['decoder_conf']['recall@1']:.2f}**" in conf
     assert '**' not in lines['Random']
+
+
+def test_rounding_of_another_cpu_merges_and_a_real_difference_does_not(halves):
+    """Across CPUs of another SIMD width the baselines' errors differ in the 11th-16th digit
+    (measured: 3.3e-11 relative on a yaw error); that merges, keeping the base's value, while
+    a difference a changed query would make (1e-6 relative on an error) is refused."""
+    _, base, extra = halves
+    row = extra['mcl']['reinit']['scancontext+map']
+    want = base['mcl']['reinit']['scancontext+map']['median_yaw_error_deg']
+    row['median_yaw_error_deg'] = want * (1 + 3.3e-11)
+    merged = merge_results(base, extra)
+    assert merged['mcl']['reinit']['scancontext+map']['median_yaw_error_deg'] == want
+    row['median_yaw_error_deg'] = want * (1 + 1e-6)
+    with pytest.raises(MergeError, match='mcl/reinit/scancontext\\+map differs'):
+        merge_results(base, extra)

@@ -7,8 +7,13 @@ files. :func:`merge_results` joins two ``results.json`` when -- and only when --
 the same queries: the same building (mesh fingerprint), as-built variant, seed, walks, query
 sensor and filter schedule, checked field by field. As a direct proof, every row the two runs
 share (the baselines, ``random`` and ``scancontext``, are in every run and draw from their own
-seeded stream) must be identical to the last digit; a difference means the queries, the config
-or the code moved between the calls, and the merge is refused.
+seeded stream) must be identical: integers exactly, floats to :data:`FLOAT_REL_TOL` (a
+recall, a fraction of a few hundred queries, cannot move by less than 1e-4). On one machine
+they agree to the last digit; across CPUs of another SIMD width numpy's vectorised sums and
+angle functions round differently in the 11th-16th significant digit (2026-12-23: an
+AVX-512 and an AVX2 machine, every recall equal, yaw errors up to 3e-11 relative apart).
+A difference beyond that means the queries, the config or the code moved between the
+calls, and the merge is refused.
 
 The merged ``meta`` keeps both commands (``commands``), the meta keys each call recorded
 (``call_keys``) and the summed ``elapsed_s``; its ``command`` is the first run's. The
@@ -32,6 +37,12 @@ SAME_QUERIES_KEYS = ('dataset', 'world', 'mesh', 'mesh_fingerprint', 'as_built',
 ABSENT_MEANS = {'map_storey_weight': 0.0, 'map_focus_beams': 0, 'map_storey_test_beams': 0}
 
 
+#: Relative tolerance of shared rows' errors (float fields that are not exact fractions):
+#: far below any change of a query, a walk or a filter draw (which moves an error by 1e-4 and
+#: more), above the rounding of another CPU's SIMD code paths (measured up to 3.3e-11).
+FLOAT_REL_TOL = 1e-9
+
+
 class MergeError(ValueError):
     """The two results did not score the same queries (the message says which field)."""
 
@@ -48,14 +59,17 @@ def _tables(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _equal(a: Any, b: Any) -> bool:
-    """Exact equality that treats NaN as equal to NaN (JSON round trips keep floats exact)."""
+def _equal(a: Any, b: Any, rel_tol: float = 0.0) -> bool:
+    """Equality that treats NaN as equal to NaN (JSON round trips keep floats exact); with
+    ``rel_tol`` two floats are equal within that relative tolerance (ints stay exact)."""
     if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+        return a.keys() == b.keys() and all(_equal(a[k], b[k], rel_tol) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
+        return len(a) == len(b) and all(_equal(x, y, rel_tol) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        if math.isnan(a) or math.isnan(b):
+            return math.isnan(a) and math.isnan(b)
+        return math.isclose(a, b, rel_tol=rel_tol, abs_tol=0.0) if rel_tol else a == b
     return a == b
 
 
@@ -86,7 +100,7 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
         rows = tables[path]
         for row, values in extra_rows.items():
             if row in rows:
-                if not _equal(rows[row], values):
+                if not _equal(rows[row], values, FLOAT_REL_TOL):
                     raise MergeError(f'{path}/{row} differs between the two runs: the queries, '
                                      'the config or the code changed between them')
                 shared += 1
