@@ -284,7 +284,8 @@ def page(runs: dict[str, Path], trains: dict[str, Path], links: dict[str, str],
                 f'{meta["rate_hz"]} Hz in the as-built variant `{meta["as_built"]}`, seed '
                 f'{meta["seed"]}, {meta["elapsed_s"] / 60:.1f} min'
                 + (f' in {len(meta["commands"])} calls on the same queries (rows shared by '
-                   'the calls checked identical)' if 'commands' in meta else '')
+                   'the calls checked identical, errors to 1e-9 relative)'
+                   if 'commands' in meta else '')
                 + '. Regenerate:', '',
                 '```bash', *regenerate_commands(meta), '```', '',
                 '### Table I: place recognition', '']
