@@ -304,6 +304,10 @@ class Trainer:
             self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.train.lr,
                                               fused=fused)
         self.precision = resolve_precision(cfg.train.precision, self.device)
+        #: The resolved precisions the run has trained in, in order (a resume on another
+        #: CPU can switch ``auto`` between bf16 and fp32): the metadata's
+        #: ``training.precision``.
+        self.precisions: list[str] = []
         self.history: list[dict] = []
         self.start_epoch = 0
         #: Eq. 3 in use (confidence models after the warm-up); running mean of the warm-up NLL.
@@ -340,6 +344,7 @@ class Trainer:
             'cuda_rng': self._cuda_rng_states() if cuda_rng is None else cuda_rng,
             'history': self.history,
             'confidence_on': self.confidence_on,
+            'precisions': list(self.precisions),
             'nll_ema': self.nll_ema if self.nll_ema is not None else float('nan'),
             'config': self.given_cfg.to_dict(),
             'mesh_fingerprint': self.scene.fingerprint,
@@ -383,6 +388,14 @@ class Trainer:
             torch.cuda.set_rng_state(cuda_rng, self.device)
         self.history = list(state['history'])
         self.confidence_on = bool(state.get('confidence_on', False))
+        self.precisions = list(state.get('precisions', []))
+        if self.precisions and self.precision not in self.precisions:
+            log.warning('%s trained in %s; here train.precision=%s resolves to %s, so the '
+                        'rest of the run trains in %s: it will not repeat a run trained in one '
+                        'precision (--set train.precision=%s keeps it, emulated where the CPU '
+                        'lacks native bf16)', self._checkpoint_path(),
+                        '+'.join(self.precisions), self.cfg.train.precision, self.precision,
+                        self.precision, self.precisions[-1])
         ema = float(state.get('nll_ema', float('nan')))
         self.nll_ema = None if math.isnan(ema) else ema
         self.start_epoch = int(state['epoch'])
@@ -455,6 +468,8 @@ class Trainer:
         lead = self.rank == 0
         if self.resume:   # checked first: a refused resume leaves the folder as it was
             self._load_checkpoint()
+        if self.precision not in self.precisions:
+            self.precisions.append(self.precision)
         if lead:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.given_cfg.dump(self.out_dir / 'config.yaml')
@@ -669,6 +684,7 @@ class Trainer:
         training = {'epochs': len(self.history), 'steps_per_epoch': self.cfg.train.steps_per_epoch,
                     'volume_scale': self.volume_scale, 'cache_size': self.cfg.train.cache_size,
                     'confidence_trained': bool(self.confidence_on),
+                    'precision': '+'.join(self.precisions) or self.precision,
                     **{k: v for k, v in last.items() if k.startswith('val_')}}
         return build_metadata(self.given_cfg, self.scene.fingerprint, self.scene.volume_m3,
                               center.tolist(), scale, training, self._wall_histogram())
@@ -833,6 +849,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
                 'volume_scale': scale,
                 'cache_size': scaled_train_config(cfg.train, scale).cache_size,
                 'confidence_trained': bool(state.get('confidence_on', False)),
+                **({'precision': '+'.join(state['precisions'])} if state.get('precisions')
+                   else {}),
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
     hist = state.get('wall_histogram')
     hist = None if hist is None or len(hist) == 0 else hist.numpy()

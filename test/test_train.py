@@ -274,6 +274,26 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path):
     np.testing.assert_allclose(m1.predict(cloud).means, m2.predict(cloud).means, rtol=1e-6)
 
 
+def test_the_model_file_says_which_precisions_trained_it_and_a_switch_is_warned(
+        tmp_path, caplog):
+    """A resume where ``train.precision`` resolves otherwise (``auto`` on another CPU) is
+    warned about, and the metadata's ``training.precision`` lists both, in order."""
+    from mesh_mcl_ros.model.export import load_exported
+
+    Trainer(tiny_config(epochs=1), tmp_path / 'run', BoxRoomSource(), progress=False).run()
+    _, meta = load_exported(tmp_path / 'run' / 'model.pt')
+    assert meta['training']['precision'] == 'fp32'
+    cfg = tiny_config(epochs=2)
+    cfg.train.precision = 'bf16'
+    with caplog.at_level('WARNING'):
+        Trainer(cfg, tmp_path / 'run', BoxRoomSource(), resume=True, progress=False).run()
+    assert 'trained in fp32; here train.precision=bf16 resolves to bf16' in caplog.text
+    _, meta = load_exported(tmp_path / 'run' / 'model.pt')
+    assert meta['training']['precision'] == 'fp32+bf16'
+    out = export_checkpoint(tmp_path / 'run' / 'checkpoint.pt', tmp_path / 'again.pt')
+    assert load_exported(out)[1]['training']['precision'] == 'fp32+bf16'
+
+
 def test_checkpoints_older_than_a_model_key_keep_what_it_meant_then():
     old = Config().to_dict()
     del old['model']['hypothesis_heads']           # written before the key existed
