@@ -205,17 +205,17 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
                     for label, k in (('with_injection', cfg.filter.inject_k),
                                      ('without_injection', 0))
                 }
+            log.info('%s: place recognition mean error %.2f m, continuous %.2f m%s', name,
+                     float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())),
+                     f', map mode {float(np.mean(map_cont[name + MAP_SUFFIX].all_errors())):.2f}'
+                     ' m' if name + MAP_SUFFIX in map_cont else '')
         except KeyboardInterrupt:
             interrupted = name
             break
-        log.info('%s: place recognition mean error %.2f m, continuous %.2f m%s', name,
-                 float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())),
-                 f', map mode {float(np.mean(map_cont[name + MAP_SUFFIX].all_errors())):.2f} m'
-                 if name + MAP_SUFFIX in map_cont else '')
     if search is not None and interrupted is None:
-        key, mesh_map, preds = search.name + MAP_SUFFIX, map_building.mesh_map, \
-            no_predictions(sequences)
         try:
+            key, mesh_map, preds = search.name + MAP_SUFFIX, map_building.mesh_map, \
+                no_predictions(sequences)
             map_cont[key] = run_mode(search, preds, sequences, cfg, sampler, seed, None,
                                      snap_steps if key == snap_method else None, progress,
                                      mesh_map)
@@ -238,7 +238,10 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         if search is not None and search.name in lost:
             search = None
         if snap_method not in cont and snap_method not in map_cont:
-            snap_method, snap_plan = next(iter([*cont, *map_cont])), {}
+            # the first preferred method finished (no snapshots were kept for it)
+            snap_method = next((m for m in SNAPSHOT_PREFERENCE if m in cont),
+                               next(iter([*cont, *map_cont])))
+            snap_plan = {}
     cont.update(map_cont)
     reinit.update(map_reinit)
     recovery.update(map_recovery)

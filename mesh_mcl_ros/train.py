@@ -388,8 +388,9 @@ class Trainer:
             torch.cuda.set_rng_state(cuda_rng, self.device)
         self.history = list(state['history'])
         self.confidence_on = bool(state.get('confidence_on', False))
-        self.precisions = list(state.get('precisions', []))
-        if self.precisions and self.precision not in self.precisions:
+        self.precisions = saved_precisions(state)
+        if int(state['epoch']) < self.cfg.train.epochs \
+                and self.precisions[-1] not in (self.precision, 'unknown') and self.rank == 0:
             log.warning('%s trained in %s; here train.precision=%s resolves to %s, so the '
                         'rest of the run trains in %s: it will not repeat a run trained in one '
                         'precision (--set train.precision=%s keeps it, emulated where the CPU '
@@ -468,8 +469,9 @@ class Trainer:
         lead = self.rank == 0
         if self.resume:   # checked first: a refused resume leaves the folder as it was
             self._load_checkpoint()
-        if self.precision not in self.precisions:
-            self.precisions.append(self.precision)
+        if self.start_epoch < self.cfg.train.epochs and \
+                (not self.precisions or self.precisions[-1] != self.precision):
+            self.precisions.append(self.precision)     # what the epochs from here train in
         if lead:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.given_cfg.dump(self.out_dir / 'config.yaml')
@@ -698,6 +700,16 @@ class Trainer:
         return export_model(self.net.cpu(), path, self.metadata())
 
 
+def saved_precisions(state: dict) -> list[str]:
+    """The precisions a checkpoint's epochs trained in, in order. Checkpoints written before
+    they were recorded give their config's ``train.precision`` where it names one, else
+    ``unknown`` (``auto`` resolved on a machine now unknown)."""
+    if state.get('precisions'):
+        return list(state['precisions'])
+    given = ((state.get('config') or {}).get('train') or {}).get('precision', 'auto')
+    return [given if given in ('bf16', 'fp32') else 'unknown']
+
+
 def cuda_rng_state(saved, device: torch.device, rank: int = 0):
     """The CUDA generator state for ``rank`` on ``device`` from a checkpoint's ``cuda_rng``
     (a list indexed by rank; older checkpoints kept every visible device's, which on one
@@ -849,8 +861,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
                 'volume_scale': scale,
                 'cache_size': scaled_train_config(cfg.train, scale).cache_size,
                 'confidence_trained': bool(state.get('confidence_on', False)),
-                **({'precision': '+'.join(state['precisions'])} if state.get('precisions')
-                   else {}),
+                'precision': '+'.join(saved_precisions(state)),
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
     hist = state.get('wall_histogram')
     hist = None if hist is None or len(hist) == 0 else hist.numpy()

@@ -356,20 +356,24 @@ class InterruptedSource:
 def test_ctrl_c_keeps_the_finished_methods_rows(setup, tmp_path):
     cfg, building, sequences, full = setup
     sources = {'decoder_conf': InterruptedSource(OracleSource(sequences), after=7),
-               'random': UselessSource(building, np.random.default_rng(3))}
+               'random': UselessSource(building, np.random.default_rng(3)),
+               'scancontext': UselessSource(building, np.random.default_rng(4))}
     result = evaluate(building, sequences, sources, cfg, seed=5,
                       missing={'diffusion': 'no file'}, progress=False)
     out, ref = result.to_json(), full.to_json()
-    assert result.methods == ['random']
+    assert result.methods == ['random', 'scancontext']
     assert out['meta']['interrupted'] == 'decoder_conf'
     assert 'interrupted (Ctrl-C) while it ran' in out['meta']['missing']['decoder_conf']
     assert out['meta']['missing']['diffusion'] == 'no file'
     # what is kept is what the uninterrupted call gives, to the last digit; nothing partial
-    assert out['place_recognition'] == {'random': ref['place_recognition']['random']}
-    assert out['mcl']['continuous'] == {k: ref['mcl']['continuous'][k]
-                                        for k in ('random', 'random+map')}
-    assert set(out['recovery']) == {'random', 'random+map'}
-    assert result.snapshot_method == 'random' and result.snapshot_plan == {}
+    assert out['place_recognition']['random'] == ref['place_recognition']['random']
+    for k in ('random', 'random+map'):
+        assert out['mcl']['continuous'][k] == ref['mcl']['continuous'][k]
+    assert set(out['mcl']['continuous']) == {'random', 'random+map', 'scancontext',
+                                             'scancontext+map'}
+    assert set(out['recovery']) == set(out['mcl']['continuous'])
+    # the snapshot method of a run of the finished methods alone (no snapshots kept)
+    assert result.snapshot_method == 'scancontext' and result.snapshot_plan == {}
     pngs = write_plots(tmp_path, result, building, cfg)     # the figures still draw
     assert 'recall_curves.png' in pngs and not any(p.startswith('particles') for p in pngs)
 

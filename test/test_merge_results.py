@@ -170,3 +170,18 @@ def test_rounding_of_another_cpu_merges_and_a_real_difference_does_not(halves):
     row['median_yaw_error_deg'] = want * (1 + 1e-6)
     with pytest.raises(MergeError, match='mcl/reinit/scancontext\\+map differs'):
         merge_results(base, extra)
+
+
+def test_a_method_interrupted_in_one_call_and_evaluated_in_the_other_is_not_missing(halves):
+    full, _, _ = halves
+    base = _split(full, {'decoder'})
+    base['meta']['interrupted'] = 'decoder_conf'
+    base['meta']['missing'] = {'decoder_conf': 'interrupted (Ctrl-C) while it ran',
+                               'diffusion': 'interrupted (Ctrl-C) before it ran'}
+    extra = _split(full, {'decoder_conf'})
+    extra['meta']['missing'] = {'diffusion': 'no diffusion model given'}
+    merged = merge_results(base, extra)
+    assert 'interrupted' not in merged['meta']
+    assert merged['meta']['missing'] == {'diffusion': 'interrupted (Ctrl-C) before it ran'}
+    extra['meta']['interrupted'] = 'diffusion'          # the second call interrupted too
+    assert merge_results(base, extra)['meta']['interrupted'] == 'diffusion'

@@ -292,6 +292,29 @@ def test_the_model_file_says_which_precisions_trained_it_and_a_switch_is_warned(
     assert meta['training']['precision'] == 'fp32+bf16'
     out = export_checkpoint(tmp_path / 'run' / 'checkpoint.pt', tmp_path / 'again.pt')
     assert load_exported(out)[1]['training']['precision'] == 'fp32+bf16'
+    # back in fp32: a third entry, warned again; a resume with nothing left to train adds none
+    cfg = tiny_config(epochs=3)
+    caplog.clear()
+    with caplog.at_level('WARNING'):
+        Trainer(cfg, tmp_path / 'run', BoxRoomSource(), resume=True, progress=False).run()
+    assert 'trained in fp32+bf16; here train.precision=fp32' in caplog.text
+    assert load_exported(tmp_path / 'run' / 'model.pt')[1]['training']['precision'] == \
+        'fp32+bf16+fp32'
+    cfg.train.precision = 'bf16'
+    caplog.clear()
+    with caplog.at_level('WARNING'):
+        Trainer(cfg, tmp_path / 'run', BoxRoomSource(), resume=True, progress=False).run()
+    assert 'resolves to' not in caplog.text
+    assert load_exported(tmp_path / 'run' / 'model.pt')[1]['training']['precision'] == \
+        'fp32+bf16+fp32'
+
+
+def test_a_checkpoint_older_than_the_precision_record_says_what_it_knows():
+    from mesh_mcl_ros.train import saved_precisions
+
+    assert saved_precisions({'config': {'train': {'precision': 'fp32'}}}) == ['fp32']
+    assert saved_precisions({'config': {'train': {'precision': 'auto'}}}) == ['unknown']
+    assert saved_precisions({'precisions': ['bf16'], 'config': {}}) == ['bf16']
 
 
 def test_checkpoints_older_than_a_model_key_keep_what_it_meant_then():

@@ -41,6 +41,9 @@ ABSENT_MEANS = {'map_storey_weight': 0.0, 'map_focus_beams': 0, 'map_storey_test
 #: far below any change of a query, a walk or a filter draw (which moves an error by 1e-4 and
 #: more), above the rounding of another CPU's SIMD code paths (measured up to 3.3e-11).
 FLOAT_REL_TOL = 1e-9
+#: ... and ``FLOAT_REL_TOL * FLOAT_ABS_SCALE`` absolute, for values rounding round zero
+#: (a yaw error of 1e-17 deg on one CPU, 0 on another): errors are metres and degrees.
+FLOAT_ABS_SCALE = 1e-3
 
 
 class MergeError(ValueError):
@@ -69,7 +72,8 @@ def _equal(a: Any, b: Any, rel_tol: float = 0.0) -> bool:
     if isinstance(a, float) and isinstance(b, float):
         if math.isnan(a) or math.isnan(b):
             return math.isnan(a) and math.isnan(b)
-        return math.isclose(a, b, rel_tol=rel_tol, abs_tol=0.0) if rel_tol else a == b
+        return math.isclose(a, b, rel_tol=rel_tol, abs_tol=rel_tol * FLOAT_ABS_SCALE) \
+            if rel_tol else a == b
     return a == b
 
 
@@ -111,8 +115,16 @@ def merge_results(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
                          'nothing proves they scored the same queries')
     meta = out['meta']
     meta['methods'] = list(mb['methods']) + [m for m in me['methods'] if m not in mb['methods']]
-    meta['missing'] = {m: why for m, why in mb.get('missing', {}).items()
+    meta['missing'] = {m: why for m, why in {**me.get('missing', {}),
+                                             **mb.get('missing', {})}.items()
                        if m not in meta['methods']}
+    # a method interrupted (Ctrl-C) in one call and evaluated in the other is no longer
+    # missing; the first call's interruption that still is one is kept
+    gone = [m.get('interrupted') for m in (mb, me)
+            if m.get('interrupted') in meta['missing']]
+    meta.pop('interrupted', None)
+    if gone:
+        meta['interrupted'] = gone[0]
     meta['models'] = {**me.get('models', {}), **mb.get('models', {})}
     meta['commands'] = (list(mb.get('commands', [mb.get('command', '')]))
                         + list(me.get('commands', [me.get('command', '')])))

@@ -200,15 +200,15 @@ class LocalizerNode(LifecycleNode):
             self.create_service(Empty, 'request_nomotion_update', self._on_nomotion),
             self.create_timer(node.diagnostics_period_s, self.publish_diagnostics),
         ]
-        result = super().on_activate(state)
+        result = super().on_activate(state)     # the publishers are active from here
+        with self._cond:    # in front: a pose sent since the inputs exist is newer and wins
+            held, self._held = self._held, []
+            self._requests[:0] = held
+            self._cond.notify()
         try:
             self.publish_map_mesh()
         except Exception:          # a picture for RViz: never worth failing the activation
             self.get_logger().error('map_mesh not published:\n' + traceback.format_exc())
-        with self._cond:
-            held, self._held = self._held, []
-        for req in held:
-            self._request(req)
         if held:
             self.get_logger().info(f'applying {len(held)} request(s) received before the '
                                    'last deactivation: ' + ', '.join(r[0] for r in held))
@@ -217,7 +217,9 @@ class LocalizerNode(LifecycleNode):
             from mesh_mcl_ros import geometry
 
             pose = geometry.make_pose([ip.x, ip.y, ip.z], geometry.quat_from_yaw(ip.yaw))
-            self._request(('initialpose', pose, None))
+            with self._cond:    # in front too: an RViz pose sent meanwhile is newer
+                self._requests.insert(0, ('initialpose', pose, None))
+                self._cond.notify()
             self._initial_pose_applied = True
             self.get_logger().info(f'initial pose from parameters: x {ip.x}, y {ip.y}, '
                                    f'z {ip.z}, yaw {ip.yaw}')
