@@ -213,7 +213,11 @@ REPRODUCIBILITY = (
     "involves none either, moves from 0.35 to 0.30 in MCL Continuous between this page's "
     'two apartment machines). Read differences of up to about 0.05 between machines as '
     'noise; the spread between filter seeds on one machine is as large '
-    '(docs/studies/beam_focus).')
+    '(docs/studies/beam_focus). Measured again on 2026-12-23 between a 2-core AVX2 machine '
+    'and a 2-core AVX-512 one: the baselines of the stairwell came out equal in every recall '
+    '(errors to 3e-11 relative), those of the site in every row but ScanContext++ in map '
+    'mode, Continuous (0.6117 against 0.615, 2 of 600 steps; the same commit gives 0.615 on '
+    'the second machine). Runs are joined (`--add`) only where the shared rows agree.')
 
 
 #: Columns of the learning-curve figure's legend (one entry per training log).
