@@ -194,17 +194,9 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
                      name + MAP_SUFFIX)):
                 if mesh_map is not None and not cfg.filter.map_likelihood:
                     continue
-                c[key] = run_mode(method, preds, sequences, cfg, sampler, seed, None,
-                                  snap_steps if key == snap_method else None, progress,
-                                  mesh_map)
-                r[key] = run_mode(method, preds, sequences, cfg, sampler, seed,
-                                  ev.reinit_every, progress=progress, mesh_map=mesh_map)
-                rec[key] = {
-                    label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed,
-                                        k, progress, mesh_map)
-                    for label, k in (('with_injection', cfg.filter.inject_k),
-                                     ('without_injection', 0))
-                }
+                c[key], r[key], rec[key] = _filter_runs(
+                    method, preds, sequences, cfg, sampler, seed, trials,
+                    snap_steps if key == snap_method else None, progress, mesh_map)
             log.info('%s: place recognition mean error %.2f m, continuous %.2f m%s', name,
                      float(np.mean(pr[name])), float(np.mean(cont[name].all_errors())),
                      f', map mode {float(np.mean(map_cont[name + MAP_SUFFIX].all_errors())):.2f}'
@@ -216,16 +208,9 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
         try:
             key, mesh_map, preds = search.name + MAP_SUFFIX, map_building.mesh_map, \
                 no_predictions(sequences)
-            map_cont[key] = run_mode(search, preds, sequences, cfg, sampler, seed, None,
-                                     snap_steps if key == snap_method else None, progress,
-                                     mesh_map)
-            map_reinit[key] = run_mode(search, preds, sequences, cfg, sampler, seed,
-                                       ev.reinit_every, progress=progress, mesh_map=mesh_map)
-            map_recovery[key] = {
-                label: run_recovery(search, preds, sequences, trials, cfg, sampler, seed, k,
-                                    progress, mesh_map)
-                for label, k in (('with_injection', cfg.filter.inject_k),
-                                 ('without_injection', 0))}
+            map_cont[key], map_reinit[key], map_recovery[key] = _filter_runs(
+                search, preds, sequences, cfg, sampler, seed, trials,
+                snap_steps if key == snap_method else None, progress, mesh_map)
             log.info('%s: map mode continuous %.2f m', search.name,
                      float(np.mean(map_cont[key].all_errors())))
         except KeyboardInterrupt:
@@ -277,6 +262,22 @@ def evaluate(map_building, sequences: list[QuerySequence], sources: Mapping[str,
     return EvaluationResult(names, list(ev.recall_radii_m), pr, betas, cont, reinit, recovery,
                             query_positions(sequences), sequences, snap_method, snap_plan,
                             info, places, heights, cfg.poses.height_mean_m)
+
+
+def _filter_runs(method: Method, preds, sequences: list[QuerySequence], cfg: Config, sampler,
+                 seed: int, trials, snap_steps, progress: bool, mesh_map):
+    """One method in one mode (the paper's filter: ``mesh_map`` None; map mode): its MCL
+    Continuous run (keeping the snapshots of ``snap_steps``), its Reinit run and the recovery
+    trials with and without injection -> ``(continuous, reinit, {label: recovery})``."""
+    cont = run_mode(method, preds, sequences, cfg, sampler, seed, None, snap_steps, progress,
+                    mesh_map)
+    reinit = run_mode(method, preds, sequences, cfg, sampler, seed, cfg.eval.reinit_every,
+                      progress=progress, mesh_map=mesh_map)
+    recovery = {label: run_recovery(method, preds, sequences, trials, cfg, sampler, seed, k,
+                                    progress, mesh_map)
+                for label, k in (('with_injection', cfg.filter.inject_k),
+                                 ('without_injection', 0))}
+    return cont, reinit, recovery
 
 
 def _drop_interrupted(order: list[str], interrupted: str, missing: dict[str, str],
