@@ -57,7 +57,7 @@ from mesh_mcl_ros.model.export import build_metadata, export_model
 from mesh_mcl_ros.model.heading import heading_candidates, wrap
 from mesh_mcl_ros.model.mog import MoG
 from mesh_mcl_ros.model.network import build_model, count_parameters, FAR_FROM_ORIGIN_M
-from mesh_mcl_ros.model.precision import autocast, resolve_precision
+from mesh_mcl_ros.model.precision import autocast, PRECISIONS, resolve_precision
 
 log = logging.getLogger(__name__)
 
@@ -707,7 +707,7 @@ def saved_precisions(state: dict) -> list[str]:
     if state.get('precisions'):
         return list(state['precisions'])
     given = ((state.get('config') or {}).get('train') or {}).get('precision', 'auto')
-    return [given if given in ('bf16', 'fp32') else 'unknown']
+    return [given if given in PRECISIONS and given != 'auto' else 'unknown']
 
 
 def cuda_rng_state(saved, device: torch.device, rank: int = 0):

@@ -203,8 +203,7 @@ class LocalizerNode(LifecycleNode):
         result = super().on_activate(state)     # the publishers are active from here
         with self._cond:    # in front: a pose sent since the inputs exist is newer and wins
             held, self._held = self._held, []
-            self._requests[:0] = held
-            self._cond.notify()
+        self._request(*held, front=True)
         try:
             self.publish_map_mesh()
         except Exception:          # a picture for RViz: never worth failing the activation
@@ -217,9 +216,8 @@ class LocalizerNode(LifecycleNode):
             from mesh_mcl_ros import geometry
 
             pose = geometry.make_pose([ip.x, ip.y, ip.z], geometry.quat_from_yaw(ip.yaw))
-            with self._cond:    # in front too: an RViz pose sent meanwhile is newer
-                self._requests.insert(0, ('initialpose', pose, None))
-                self._cond.notify()
+            # in front too: an RViz pose sent meanwhile is newer
+            self._request(('initialpose', pose, None), front=True)
             self._initial_pose_applied = True
             self.get_logger().info(f'initial pose from parameters: x {ip.x}, y {ip.y}, '
                                    f'z {ip.z}, yaw {ip.yaw}')
@@ -355,9 +353,13 @@ class LocalizerNode(LifecycleNode):
         self._request(('nomotion',))
         return response
 
-    def _request(self, req: tuple[Any, ...]) -> None:
+    def _request(self, *reqs: tuple[Any, ...], front: bool = False) -> None:
+        """Queue requests for the worker, after those waiting or (``front``) before them."""
         with self._cond:
-            self._requests.append(req)
+            if front:
+                self._requests[:0] = reqs
+            else:
+                self._requests.extend(reqs)
             self._cond.notify()
 
     # ------------------------------------------------------------------ worker
