@@ -682,12 +682,9 @@ class Trainer:
     def metadata(self) -> dict:
         """The export metadata of the current model."""
         center, scale = normalization_of(self.scene.bounds)
-        last = self.history[-1] if self.history else {}
-        training = {'epochs': len(self.history), 'steps_per_epoch': self.cfg.train.steps_per_epoch,
-                    'volume_scale': self.volume_scale, 'cache_size': self.cfg.train.cache_size,
-                    'confidence_trained': bool(self.confidence_on),
-                    'precision': '+'.join(self.precisions) or self.precision,
-                    **{k: v for k, v in last.items() if k.startswith('val_')}}
+        training = training_record(len(self.history), self.cfg.train, self.volume_scale,
+                                   self.confidence_on,
+                                   '+'.join(self.precisions) or self.precision, self.history)
         return build_metadata(self.given_cfg, self.scene.fingerprint, self.scene.volume_m3,
                               center.tolist(), scale, training, self._wall_histogram())
 
@@ -698,6 +695,18 @@ class Trainer:
     def export(self, path: str | Path) -> Path:
         """Write the TorchScript model file."""
         return export_model(self.net.cpu(), path, self.metadata())
+
+
+def training_record(epochs: int, tc, scale: float, confidence_trained: bool, precision: str,
+                    history: list[dict]) -> dict:
+    """The model file's ``training`` metadata: the epochs trained, the schedule of the
+    building-size-scaled train config ``tc`` (factor ``scale``), whether beta was trained,
+    the precision sequence and the last epoch's validation figures."""
+    last = history[-1] if history else {}
+    return {'epochs': int(epochs), 'steps_per_epoch': tc.steps_per_epoch,
+            'volume_scale': scale, 'cache_size': tc.cache_size,
+            'confidence_trained': bool(confidence_trained), 'precision': precision,
+            **{k: v for k, v in last.items() if k.startswith('val_')}}
 
 
 def saved_precisions(state: dict) -> list[str]:
@@ -854,15 +863,10 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
         net.load_state_dict(state['model'])
     except RuntimeError as exc:
         raise ModelFileError(f'{checkpoint}: weights do not match its config ({exc})') from None
-    history = state.get('history', [])
-    last = history[-1] if history else {}
     scale = volume_scale(cfg.train, float(state['volume_m3']))
-    training = {'epochs': int(state['epoch']), 'steps_per_epoch': cfg.train.steps_per_epoch,
-                'volume_scale': scale,
-                'cache_size': scaled_train_config(cfg.train, scale).cache_size,
-                'confidence_trained': bool(state.get('confidence_on', False)),
-                'precision': '+'.join(saved_precisions(state)),
-                **{k: v for k, v in last.items() if k.startswith('val_')}}
+    training = training_record(int(state['epoch']), scaled_train_config(cfg.train, scale),
+                               scale, state.get('confidence_on', False),
+                               '+'.join(saved_precisions(state)), state.get('history', []))
     hist = state.get('wall_histogram')
     hist = None if hist is None or len(hist) == 0 else hist.numpy()
     meta = build_metadata(cfg, state['mesh_fingerprint'], float(state['volume_m3']),

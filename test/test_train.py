@@ -272,6 +272,11 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path):
         BoxRoomSource().build().sample_poses(1, np.random.default_rng(2)),
         np.random.default_rng(3))[0]
     np.testing.assert_allclose(m1.predict(cloud).means, m2.predict(cloud).means, rtol=1e-6)
+    # ... and the same training record (one function writes both)
+    from mesh_mcl_ros.model.export import load_exported
+    t1 = load_exported(out)[1]['training']
+    assert t1 == load_exported(tmp_path / 'full' / 'model.pt')[1]['training']
+    assert t1['epochs'] == 2 and t1['precision'] == 'fp32' and 'val_recall@1' in t1
 
 
 def test_the_model_file_says_which_precisions_trained_it_and_a_switch_is_warned(
