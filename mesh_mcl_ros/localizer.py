@@ -321,6 +321,9 @@ class Localizer:
             hedge = storey_hedge(mesh_map, config)
         self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng,
                                      map_model=map_model, storey_hedge=hedge)
+        if not np.allclose(self.extrinsic[3:], geometry.IDENTITY[3:]):
+            # a tilted mount: motion noise about the base's axes, not the LiDAR's
+            self.filter.motion_frame = geometry.rotation(self.extrinsic).as_matrix()
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
         self.counters = Counters()
         self._reset_lock = threading.Lock()

@@ -343,6 +343,45 @@ def test_an_initial_yaw_spread_turns_about_the_map_vertical_with_a_tilted_lidar(
     assert np.abs(turn[:, :2]).max() < 1e-3                          # ... and nothing else
 
 
+def test_a_tilted_mounts_motion_noise_is_about_the_robots_axes():
+    """Particles are LiDAR poses; with a LiDAR pitched 30 degrees on its base the motion
+    noise is drawn about the base's axes (``ParticleFilter.motion_frame``): yaw noise
+    stays yaw of the robot and x-y noise stays horizontal. About the LiDAR's own axes
+    (the frame left out) half of the yaw spread would become roll and pitch of the robot
+    and its x-y noise height."""
+    from scipy.spatial.transform import Rotation
+
+    class NoSource:
+        def predict(self, points):
+            raise AssertionError('not called')
+
+    cfg = Config()
+    cfg.set('filter.num_particles', 4000)
+    for key, value in (('trans_per_m', 0.0), ('trans_per_s', 0.1), ('rot_per_rad', 0.0),
+                       ('rot_per_s', 0.1), ('z_factor', 0.0), ('rp_factor', 0.0)):
+        cfg.set(f'motion.{key}', value)
+    tilt = Rotation.from_euler('y', 30, degrees=True).as_quat()
+    cfg.node.lidar_extrinsic = [0.1, 0.0, 0.5, *map(float, tilt)]
+    spreads = {}
+    for frame in ('base', 'lidar'):
+        loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
+                        np.random.default_rng(0))
+        if frame == 'lidar':
+            loc.filter.motion_frame = None
+        base = geometry.make_pose([2.0, 3.0, 0.0], geometry.quat_from_yaw(0.5))
+        loc.set_initial_pose(base, np.diag([1e-12] * 5 + [1e-12]))
+        loc.filter.predict(geometry.IDENTITY, 1.0)          # standing still for 1 s
+        poses = loc.particle_poses()                        # base poses in the map
+        turn = (geometry.rotation(poses) * geometry.rotation(base).inv()).as_rotvec()
+        spreads[frame] = (turn.std(axis=0), poses[:, :3].std(axis=0))
+    (rot, pos) = spreads['base']
+    np.testing.assert_allclose(rot[2], 0.1, rtol=0.05)                 # the yaw spread ...
+    assert rot[:2].max() < 1e-5 and pos[2] < 1e-5                      # ... and no tilt, height
+    np.testing.assert_allclose(pos[:2], 0.1, rtol=0.1)
+    (rot, pos) = spreads['lidar']
+    assert rot[:2].max() > 0.03 and pos[2] > 0.03                      # the leak it prevents
+
+
 def test_settings_a_model_file_overrides_are_named():
     """``heading.*`` and ``model.inference_*`` come from the model file: a node setting
     changed from its default that the file overrides is reported, one left at its default

@@ -12,6 +12,11 @@ one used here (``MotionConfig``), for a delta of translation ``|dt|`` (m) and ro
   and pitch (a small rotation vector composed on the right of the delta).
 
 Each particle gets its own noisy copy of the delta: ``particle <- particle * (delta * noise)``.
+The axes of "x, y", "z" and "yaw" above are the robot's: particles are LiDAR poses, and for
+a LiDAR mounted tilted on its base (``node.lidar_extrinsic``) the noise is drawn about the
+base's axes and turned into the LiDAR's (``noise_frame``), so that a 30-degree pitched
+mount's yaw noise stays yaw of the robot instead of leaking half of it into roll and its
+x-y noise into height. A level mount (the simulation, an identity extrinsic) skips it.
 The quaternion algebra is written out in numpy (``quat_multiply``, ``quat_rotate``): for
 N = 1000 it is ~20x faster than building scipy ``Rotation`` objects, and the filter step has a
 2 ms budget.
@@ -39,9 +44,14 @@ def motion_sigmas(delta: np.ndarray, dt_s: float, cfg: MotionConfig) -> np.ndarr
 
 
 def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: MotionConfig,
-                 rng: np.random.Generator) -> np.ndarray:
+                 rng: np.random.Generator,
+                 noise_frame: np.ndarray | None = None) -> np.ndarray:
     """Move particles ``(N, 7)`` (map-frame poses) by the odometry ``delta`` ``(7,)`` with
-    per-particle noise (module docstring) -> new ``(N, 7)`` poses."""
+    per-particle noise (module docstring) -> new ``(N, 7)`` poses.
+
+    ``noise_frame``: None, or the ``(3, 3)`` rotation of the particles' frame in the frame
+    whose axes the noise is drawn about (the LiDAR's axes in the base's: the extrinsic's
+    rotation); each noise vector ``n`` drawn about those axes acts as ``R^T n``."""
     delta = np.asarray(delta, float).reshape(-1)
     if delta.shape != (7,) or not np.all(np.isfinite(delta)):
         raise InputError(f'odometry delta must be a finite (7,) pose [x y z qx qy qz qw], '
@@ -53,6 +63,13 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
     sigma = motion_sigmas(delta, dt_s, cfg)
     noise = rng.standard_normal((n, 6))
     noise *= sigma
+    if noise_frame is not None:
+        r = np.asarray(noise_frame, float)
+        if r.shape != (3, 3):
+            raise InputError(f'noise_frame must be a (3, 3) rotation, got shape {r.shape}')
+        # rows: (R^T n)^T = n^T R, for the translation and the rotation vector alike
+        noise[:, :3] = noise[:, :3] @ r
+        noise[:, 3:] = noise[:, 3:] @ r
     # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
     q_noisy = quat_from_rotvec(noise[:, 3:]) @ left_product_matrix(delta[3:7]).T
     t_noisy = delta[:3] + noise[:, :3]

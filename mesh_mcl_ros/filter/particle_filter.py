@@ -63,6 +63,9 @@ class ParticleFilter:
             raise ConfigError(f'filter.kappa_s2r must lie in [0, 1], got {cfg.kappa_s2r}')
         self.cfg = cfg
         self.motion = motion
+        #: None, or the ``(3, 3)`` rotation of the particles' (LiDAR) axes in the robot's,
+        #: about which the motion noise is drawn (``apply_motion``'s ``noise_frame``)
+        self.motion_frame: np.ndarray | None = None
         self.init_sampler = init_sampler
         self.rng = rng
         #: ``log_likelihood(particles, points) -> (N,)`` or None (the paper's MoG weights).
@@ -234,7 +237,8 @@ class ParticleFilter:
 
     def predict(self, delta: np.ndarray, dt_s: float) -> None:
         """Motion model (``filter.motion``)."""
-        self.particles = apply_motion(self.particles, delta, dt_s, self.motion, self.rng)
+        self.particles = apply_motion(self.particles, delta, dt_s, self.motion, self.rng,
+                                      noise_frame=self.motion_frame)
 
     def update(self, mog: MoG | None, points: np.ndarray | None = None) -> None:
         """Multiply the weights by ``w(r)`` (paper Eq. 4; ``mog=None``: left out) -- and by
