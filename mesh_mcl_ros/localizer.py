@@ -319,11 +319,12 @@ class Localizer:
 
             map_model = BeamLikelihood(mesh_map, config.filter, rng)
             hedge = storey_hedge(mesh_map, config)
-        self.filter = ParticleFilter(config.filter, config.motion, init_sampler, rng,
-                                     map_model=map_model, storey_hedge=hedge)
-        if not np.allclose(self.extrinsic[3:], geometry.IDENTITY[3:]):
-            # a tilted mount: motion noise about the base's axes, not the LiDAR's
-            self.filter.motion_frame = geometry.rotation(self.extrinsic).as_matrix()
+        # a tilted mount: motion noise about the base's axes, not the LiDAR's
+        tilted = not np.allclose(self.extrinsic[3:], geometry.IDENTITY[3:])
+        self.filter = ParticleFilter(
+            config.filter, config.motion, init_sampler, rng, map_model=map_model,
+            storey_hedge=hedge,
+            motion_frame=geometry.rotation(self.extrinsic).as_matrix() if tilted else None)
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
         self.counters = Counters()
         self._reset_lock = threading.Lock()

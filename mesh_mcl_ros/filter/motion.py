@@ -68,8 +68,7 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
         if r.shape != (3, 3):
             raise InputError(f'noise_frame must be a (3, 3) rotation, got shape {r.shape}')
         # rows: (R^T n)^T = n^T R, for the translation and the rotation vector alike
-        noise[:, :3] = noise[:, :3] @ r
-        noise[:, 3:] = noise[:, 3:] @ r
+        noise = (noise.reshape(n, 2, 3) @ r).reshape(n, 6)
     # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
     q_noisy = quat_from_rotvec(noise[:, 3:]) @ left_product_matrix(delta[3:7]).T
     t_noisy = delta[:3] + noise[:, :3]

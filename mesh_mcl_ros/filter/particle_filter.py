@@ -56,7 +56,8 @@ class ParticleFilter:
     """
 
     def __init__(self, cfg: FilterConfig, motion: MotionConfig, init_sampler: InitSampler,
-                 rng: np.random.Generator, map_model=None, storey_hedge=None) -> None:
+                 rng: np.random.Generator, map_model=None, storey_hedge=None,
+                 motion_frame: np.ndarray | None = None) -> None:
         if cfg.num_particles < 1:
             raise ConfigError(f'filter.num_particles must be >= 1, got {cfg.num_particles}')
         if not 0.0 <= cfg.kappa_s2r <= 1.0:
@@ -65,7 +66,8 @@ class ParticleFilter:
         self.motion = motion
         #: None, or the ``(3, 3)`` rotation of the particles' (LiDAR) axes in the robot's,
         #: about which the motion noise is drawn (``apply_motion``'s ``noise_frame``)
-        self.motion_frame: np.ndarray | None = None
+        self.motion_frame = None if motion_frame is None \
+            else np.asarray(motion_frame, dtype=np.float64)
         self.init_sampler = init_sampler
         self.rng = rng
         #: ``log_likelihood(particles, points) -> (N,)`` or None (the paper's MoG weights).
