@@ -319,12 +319,11 @@ class Localizer:
 
             map_model = BeamLikelihood(mesh_map, config.filter, rng)
             hedge = storey_hedge(mesh_map, config)
-        # a tilted mount: motion noise about the base's axes, not the LiDAR's
-        tilted = not np.allclose(self.extrinsic[3:], geometry.IDENTITY[3:])
+        # a mount off the base's origin or axes: motion noise drawn about the base's
         self.filter = ParticleFilter(
             config.filter, config.motion, init_sampler, rng, map_model=map_model,
             storey_hedge=hedge,
-            motion_frame=geometry.rotation(self.extrinsic).as_matrix() if tilted else None)
+            motion_frame=None if self._identity_extrinsic else self.extrinsic.copy())
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
         self.counters = Counters()
         self._reset_lock = threading.Lock()

@@ -382,6 +382,42 @@ def test_a_tilted_mounts_motion_noise_is_about_the_robots_axes():
     assert rot[:2].max() > 0.03 and pos[2] > 0.03                      # the leak it prevents
 
 
+def test_a_turn_swings_a_lidar_mounted_ahead_of_the_base_on_its_lever_arm():
+    """Motion noise is drawn about the base's origin: with yaw noise only and a LiDAR 0.5 m
+    ahead of the base, the base stays where it stands (its heading spreads) and the LiDAR
+    swings on the lever arm. About the LiDAR's origin (the frame left out) the LiDAR would
+    turn on the spot and the base swing 0.5 m x 0.1 rad = 5 cm around it."""
+    class NoSource:
+        def predict(self, points):
+            raise AssertionError('not called')
+
+    cfg = Config()
+    cfg.set('filter.num_particles', 4000)
+    for key, value in (('trans_per_m', 0.0), ('trans_per_s', 0.0), ('rot_per_rad', 0.0),
+                       ('rot_per_s', 0.1), ('z_factor', 0.0), ('rp_factor', 0.0)):
+        cfg.set(f'motion.{key}', value)
+    cfg.node.lidar_extrinsic = [0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0]
+    spreads = {}
+    for frame in ('base', 'lidar'):
+        loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
+                        np.random.default_rng(0))
+        if frame == 'lidar':
+            loc.filter.motion_frame = None
+        base = geometry.make_pose([2.0, 3.0, 0.0], geometry.quat_from_yaw(0.5))
+        loc.set_initial_pose(base, np.diag([1e-12] * 6))
+        loc.filter.predict(geometry.IDENTITY, 1.0)          # standing still for 1 s
+        poses = loc.particle_poses()                        # base poses in the map
+        spreads[frame] = (geometry.yaw_of(poses[:, 3:]).std(), poses[:, :3].std(axis=0),
+                          loc.filter.particles[:, :3].std(axis=0))
+    yaw, base_xyz, lidar_xyz = spreads['base']
+    np.testing.assert_allclose(yaw, 0.1, rtol=0.05)
+    assert base_xyz.max() < 1e-5                                      # the base stands still
+    np.testing.assert_allclose(np.hypot(*lidar_xyz[:2]), 0.05, rtol=0.1)   # the LiDAR swings
+    yaw, base_xyz, lidar_xyz = spreads['lidar']
+    np.testing.assert_allclose(np.hypot(*base_xyz[:2]), 0.05, rtol=0.1)
+    assert lidar_xyz.max() < 1e-5
+
+
 def test_settings_a_model_file_overrides_are_named():
     """``heading.*`` and ``model.inference_*`` come from the model file: a node setting
     changed from its default that the file overrides is reported, one left at its default

@@ -14,9 +14,11 @@ one used here (``MotionConfig``), for a delta of translation ``|dt|`` (m) and ro
 Each particle gets its own noisy copy of the delta: ``particle <- particle * (delta * noise)``.
 The axes of "x, y", "z" and "yaw" above are the robot's: particles are LiDAR poses, and for
 a LiDAR mounted tilted on its base (``node.lidar_extrinsic``) the noise is drawn about the
-base's axes and turned into the LiDAR's (``noise_frame``), so that a 30-degree pitched
-mount's yaw noise stays yaw of the robot instead of leaking half of it into roll and its
-x-y noise into height. A level mount (the simulation, an identity extrinsic) skips it.
+base's axes, about the base's origin, and turned into the LiDAR's (``noise_frame``, the
+LiDAR's pose on the base): a 30-degree pitched mount's yaw noise stays yaw of the robot
+instead of leaking half of it into roll and its x-y noise into height, and a rotation of
+the robot swings a LiDAR mounted 0.5 m ahead of the base on its lever arm, as the real one
+does, instead of turning it on the spot. The simulation's identity extrinsic skips it.
 The quaternion algebra is written out in numpy (``quat_multiply``, ``quat_rotate``): for
 N = 1000 it is ~20x faster than building scipy ``Rotation`` objects, and the filter step has a
 2 ms budget.
@@ -49,9 +51,11 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
     """Move particles ``(N, 7)`` (map-frame poses) by the odometry ``delta`` ``(7,)`` with
     per-particle noise (module docstring) -> new ``(N, 7)`` poses.
 
-    ``noise_frame``: None, or the ``(3, 3)`` rotation of the particles' frame in the frame
-    whose axes the noise is drawn about (the LiDAR's axes in the base's: the extrinsic's
-    rotation); each noise vector ``n`` drawn about those axes acts as ``R^T n``."""
+    ``noise_frame``: None, or the ``(7,)`` pose ``(t, R)`` of the particles' frame in the
+    frame the noise is drawn in (the LiDAR's pose on the base: the extrinsic). A noise
+    motion ``N = (n_t, exp(n_r))`` of the base acts on the LiDAR as ``T^-1 N T``: rotation
+    vector ``R^T n_r`` and translation ``R^T (n_t + exp(n_r) t - t)``, the last term the
+    swing of the lever arm ``t``."""
     delta = np.asarray(delta, float).reshape(-1)
     if delta.shape != (7,) or not np.all(np.isfinite(delta)):
         raise InputError(f'odometry delta must be a finite (7,) pose [x y z qx qy qz qw], '
@@ -64,11 +68,16 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
     noise = rng.standard_normal((n, 6))
     noise *= sigma
     if noise_frame is not None:
-        r = np.asarray(noise_frame, float)
-        if r.shape != (3, 3):
-            raise InputError(f'noise_frame must be a (3, 3) rotation, got shape {r.shape}')
+        frame = np.asarray(noise_frame, float).reshape(-1)
+        if frame.shape != (7,) or not np.all(np.isfinite(frame)):
+            raise InputError(f'noise_frame must be a finite (7,) pose [x y z qx qy qz qw], '
+                             f'got shape {frame.shape}')
+        lever, q_frame = frame[:3], frame[3:] / np.linalg.norm(frame[3:])
+        if np.any(lever):
+            noise[:, :3] += quat_rotate(quat_from_rotvec(noise[:, 3:]), lever) - lever
         # rows: (R^T n)^T = n^T R, for the translation and the rotation vector alike
-        noise = (noise.reshape(n, 2, 3) @ r).reshape(n, 6)
+        r = _rotation_matrix(q_frame)
+        noise = (noise.reshape(2 * n, 3) @ r).reshape(n, 6)
     # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
     q_noisy = quat_from_rotvec(noise[:, 3:]) @ left_product_matrix(delta[3:7]).T
     t_noisy = delta[:3] + noise[:, :3]
@@ -99,6 +108,14 @@ def left_product_matrix(a: np.ndarray) -> np.ndarray:
                      [z, w, -x, y],
                      [-y, x, w, z],
                      [-x, -y, -z, w]])
+
+
+def _rotation_matrix(q: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` rotation matrix of one unit xyzw quaternion (columns: the rotated axes)."""
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -64,8 +64,9 @@ class ParticleFilter:
             raise ConfigError(f'filter.kappa_s2r must lie in [0, 1], got {cfg.kappa_s2r}')
         self.cfg = cfg
         self.motion = motion
-        #: None, or the ``(3, 3)`` rotation of the particles' (LiDAR) axes in the robot's,
-        #: about which the motion noise is drawn (``apply_motion``'s ``noise_frame``)
+        #: None, or the ``(7,)`` pose of the particles' (LiDAR) frame on the robot's base,
+        #: in whose axes and about whose origin the motion noise is drawn
+        #: (``apply_motion``'s ``noise_frame``)
         self.motion_frame = None if motion_frame is None \
             else np.asarray(motion_frame, dtype=np.float64)
         self.init_sampler = init_sampler
