@@ -246,6 +246,47 @@ def test_outputs_tables_and_pngs(setup, tmp_path):
         assert len(colours) > 20                                   # not a blank canvas
 
 
+def test_walks_file_holds_every_scored_step(setup, tmp_path):
+    """``walks.csv.gz``: one row per scored step of every method and mode, the same errors
+    as the tables (Recall@1 m recomputed from the file equals results.json's), truth and
+    estimate positions that give that error, storeys as the right-storey column counts."""
+    import csv
+    import gzip
+
+    from mesh_mcl_ros.evaluation.report import WALKS_COLUMNS, WALKS_FILE, write_walks
+
+    cfg, _, sequences, result = setup
+    assert write_walks(tmp_path, result) == WALKS_FILE
+    with gzip.open(tmp_path / WALKS_FILE, 'rt', newline='') as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == WALKS_COLUMNS
+    out = result.to_json()
+    total = sum(len(s) for s in sequences)
+    for mode, table in (('place', out['place_recognition']),
+                        ('continuous', out['mcl']['continuous']),
+                        ('reinit', out['mcl']['reinit'])):
+        for method, metrics in table.items():
+            mine = [r for r in rows if r['mode'] == mode and r['method'] == method]
+            run = None if mode == 'place' else \
+                (result.continuous if mode == 'continuous' else result.reinit)[method]
+            assert len(mine) == (total if run is None else len(run.all_errors()))
+            err = np.array([float(r['error_m']) for r in mine])
+            assert np.mean(err <= 1.0) == pytest.approx(metrics['recall@1'], abs=1e-9)
+            truth = np.array([[float(r[f'truth_{a}']) for a in 'xyz'] for r in mine])
+            est = np.array([[float(r[f'est_{a}']) for a in 'xyz'] for r in mine])
+            np.testing.assert_allclose(np.linalg.norm(est - truth, axis=1), err, atol=2e-4)
+            right = np.mean([r['truth_storey'] == r['est_storey'] for r in mine])
+            assert right == pytest.approx(metrics['right_storey'], abs=1e-9)
+            if mode == 'place':
+                assert [int(r['step']) for r in mine[:len(sequences[0])]] == \
+                    list(range(1, len(sequences[0]) + 1))
+                np.testing.assert_allclose([float(r['beta']) for r in mine],
+                                           result.betas[method], atol=1e-4)
+            else:
+                assert all(r['yaw_error_deg'] != '' for r in mine)
+    assert {r['walk'] for r in rows} == {str(i) for i in range(len(sequences))}
+
+
 def test_too_short_sequences_refused(setup):
     cfg, building, sequences, _ = setup
     short = [s for s in sequences]

@@ -80,8 +80,9 @@ def test_cli_reports_only_given_models(files, capsys):
     assert prov['model_sha256'] == {'decoder_conf': hashlib.sha256(conf.read_bytes()).hexdigest()}
     assert prov['auto_precision'] in ('bf16', 'fp32') and prov['torch'] and prov['open3d']
     assert prov['git_commit'] is None or len(prov['git_commit']) == 40
-    for f in ('tables.md', 'config.yaml', 'README.md', 'recall_curves.png'):
+    for f in ('tables.md', 'config.yaml', 'README.md', 'recall_curves.png', 'walks.csv.gz'):
         assert (out / f).is_file()
+    assert '`walks.csv.gz`: every scored step' in (out / 'README.md').read_text()
     cfg = Config.load(out / 'config.yaml')
     assert cfg.eval.steps_per_trajectory == 10 and cfg.eval.scancontext_db_size == 20
     assert '--model' in (out / 'README.md').read_text()
@@ -132,6 +133,7 @@ def test_a_failing_figure_keeps_the_numbers_and_a_bad_level_is_refused_first(
                      '--trajectories', '1', '--as-built', 'none', '--out', str(out),
                      '--json', '--set', *RUN]) == 0
     assert (out / 'results.json').is_file() and (out / 'tables.md').is_file()
+    assert (out / 'walks.csv.gz').is_file()                # the steps do not need the figures
     assert 'the figures failed (RuntimeError: matplotlib fell over)' in caplog.text
     capsys.readouterr()
     monkeypatch.setattr(command, 'build_sources', broken)     # must not be reached

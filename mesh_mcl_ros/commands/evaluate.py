@@ -160,7 +160,8 @@ def build_sources(files: dict[str, str], map_building, cfg: Config, seed: int,
 def run(args: argparse.Namespace) -> int:
     from mesh_mcl_ros.evaluate import evaluate
     from mesh_mcl_ros.evaluation import make_query_sequences
-    from mesh_mcl_ros.evaluation.report import tables_markdown, write_outputs, write_plots
+    from mesh_mcl_ros.evaluation.report import (tables_markdown, write_outputs, write_plots,
+                                                write_walks)
     from mesh_mcl_ros.mesh import Building
     from mesh_mcl_ros.worlds import as_built, build_world, load_building_mesh
 
@@ -205,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         # the numbers first: a figure that fails must not lose an hour of evaluation
         write_outputs(args.out, results, cfg, command, dataset, [])
+        walks = write_walks(args.out, result)       # every step, for a look at the misses
         pngs = []
         if not args.no_plots:
             try:
@@ -212,8 +214,9 @@ def run(args: argparse.Namespace) -> int:
             except Exception as exc:   # matplotlib, a snapshot: the tables are written
                 log.error('the figures failed (%s: %s); results.json and tables.md are '
                           'written', type(exc).__name__, exc)
-        written = write_outputs(args.out, results, cfg, command, dataset, pngs)
-        log.info('wrote %s and %d PNGs', ', '.join(str(p) for p in written), len(pngs))
+        written = write_outputs(args.out, results, cfg, command, dataset, [walks, *pngs])
+        log.info('wrote %s, %s and %d PNGs', ', '.join(str(p) for p in written), walks,
+                 len(pngs))
     if args.json:
         json.dump(results, sys.stdout, indent=2)
         sys.stdout.write('\n')

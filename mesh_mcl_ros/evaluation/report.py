@@ -4,6 +4,8 @@ command that produced the folder."""
 
 from __future__ import annotations
 
+import csv
+import gzip
 import json
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,13 @@ ERROR_KEY = 'mean_error_m'
 #: beta that varies).
 FIG5_PREFERENCE = ('decoder_conf', 'decoder', 'diffusion', 'scancontext', 'random')
 
+
+#: Per-step file of an evaluation folder (``write_walks``).
+WALKS_FILE = 'walks.csv.gz'
+#: Its columns, in order.
+WALKS_COLUMNS = ('mode', 'method', 'walk', 'step', 'truth_x', 'truth_y', 'truth_z', 'est_x',
+                 'est_y', 'est_z', 'error_m', 'yaw_error_deg', 'beta', 'truth_storey',
+                 'est_storey')
 
 #: MCL rows also carry the heading error (issue 11): key -> column header.
 YAW_KEYS = {'median_yaw_error_deg': 'Yaw median [deg] ↓', 'p90_yaw_error_deg': 'Yaw p90 [deg] ↓'}
@@ -181,7 +190,9 @@ def readme_markdown(command: str, results: dict[str, Any], pngs: list[str]) -> s
         '- `tables.md`: the paper’s Tables I and II and the recovery table',
         '- `config.yaml`: the resolved configuration of the run',
     ]
-    lines += [f'- `{p}`' for p in pngs]
+    lines += [f'- `{p}`: every scored step of every method and mode (place recognition, '
+              'Continuous, Reinit): truth, estimate, error, heading error, beta, storeys'
+              if p == WALKS_FILE else f'- `{p}`' for p in pngs]
     lines += ['', f'Methods: {", ".join(results["meta"].get("methods", []))}.']
     missing = results['meta'].get('missing') or {}
     if missing:
@@ -246,6 +257,59 @@ def write_plots(out_dir: str | Path, result, building, cfg: Config) -> list[str]
                                     {m: _label(m) for m in walks}, cfg.eval.plot_error_max_m)
         names.append('walk_errors.png')
     return names
+
+
+def walk_rows(result):
+    """Rows of :data:`WALKS_COLUMNS`, one per scored step: place recognition (every query;
+    ``beta`` where the method has one, no heading error), then the Continuous and Reinit runs
+    of every method that kept its estimates. ``walk`` is 0-based, ``step`` 1-based, storeys
+    index ``result.floor_heights`` (empty without storeys)."""
+    h = result.floor_heights
+    multi = h is not None and len(np.asarray(h).reshape(-1)) >= 2
+
+    def storey(xyz: np.ndarray) -> list:
+        return storey_of(xyz, h, result.sensor_height_m).tolist() if multi \
+            else [''] * len(xyz)
+
+    def fmt(v) -> str:
+        return '' if v is None or (isinstance(v, float) and not np.isfinite(v)) \
+            else f'{float(v):.4f}'
+
+    lengths = [len(seq) for seq in result.sequences]
+    walk = np.repeat(np.arange(len(lengths)), lengths)
+    step = np.concatenate([np.arange(1, n + 1) for n in lengths]) if lengths \
+        else np.empty(0, int)
+    truths = np.asarray(result.queries, float)
+    for m, est in result.places.items():
+        est = np.asarray(est, float)
+        beta = result.betas.get(m)
+        for i, (ts, es) in enumerate(zip(storey(truths), storey(est))):
+            yield ('place', m, int(walk[i]), int(step[i]), *map(fmt, truths[i]),
+                   *map(fmt, est[i]), fmt(result.place_errors[m][i]), '',
+                   fmt(None if beta is None else beta[i]), ts, es)
+    for mode, runs in (('continuous', result.continuous), ('reinit', result.reinit)):
+        for m, run in runs.items():
+            if len(run.estimates) != len(run.errors):
+                continue
+            for w, (steps, errors, est, tru) in enumerate(zip(run.steps, run.errors,
+                                                              run.estimates, run.truths)):
+                yaw = run.yaw_errors[w] if w < len(run.yaw_errors) else [None] * len(steps)
+                for k, (ts, es) in enumerate(zip(storey(tru), storey(est))):
+                    yield (mode, m, w, int(steps[k]), *map(fmt, tru[k]), *map(fmt, est[k]),
+                           fmt(errors[k]), fmt(yaw[k]), '', ts, es)
+
+
+def write_walks(out_dir: str | Path, result) -> str:
+    """Write :data:`WALKS_FILE` (gzipped CSV, :func:`walk_rows`) into ``out_dir``; returns
+    its name. Read it with ``pandas.read_csv`` or ``numpy.genfromtxt(..., names=True,
+    delimiter=',', dtype=None)``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with gzip.open(out / WALKS_FILE, 'wt', newline='') as f:
+        writer = csv.writer(f)
+        writer.writerow(WALKS_COLUMNS)
+        writer.writerows(walk_rows(result))
+    return WALKS_FILE
 
 
 def walk_errors(result) -> dict[str, list]:
