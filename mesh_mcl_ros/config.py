@@ -466,6 +466,13 @@ class FilterConfig:
     map_sigma_m: float = 0.1
     map_sigma_per_m: float = 0.05
     map_hit_weight: float = 0.7
+    #: Short-reading term of the beam model (Probabilistic Robotics, Sec. 6.3): this share
+    #: of the mass (taken from the uniform term, ``z_rand = 1 - map_hit_weight -
+    #: map_short_weight``) on readings in front of the mapped surface, falling off as
+    #: ``exp(-map_short_rate_per_m * r)``: clutter and people are met near the sensor, never
+    #: behind a wall. 0 switches it off.
+    map_short_weight: float = 0.0
+    map_short_rate_per_m: float = 0.3
     map_max_range_m: float = 20.0
     map_weight: float = 0.05
     #: While tracking (the last estimate converged), the map term is left out of a step when

@@ -43,6 +43,34 @@ def test_the_true_pose_scores_highest_and_offsets_score_lower(room, rng):
     assert lik.last_inliers[0] > 0.9 and lik.last_inliers[3] < 0.7
 
 
+def test_the_short_term_forgives_clutter_in_front_of_a_wall_not_a_wall_seen_through(room):
+    """``filter.map_short_weight``: the short-reading density integrates to its weight over
+    ``[0, r_map)`` and is zero beyond; a reading 2.5 m short of the mapped wall (clutter)
+    then scores more than one 2.5 m long (the sensor seeing through the wall), which the
+    uniform term alone scores the same."""
+    off = FilterConfig()
+    on = FilterConfig(map_short_weight=0.2, map_short_rate_per_m=0.3)
+    lik = BeamLikelihood(room, on, np.random.default_rng(0))
+    r = np.linspace(0.0, 6.0, 60001)
+    dens = np.exp(lik._log_short(r, np.full((1, len(r)), 5.0)))[0]
+    assert np.sum(dens[:-1] * np.diff(r)) == pytest.approx(0.2, abs=1e-4)
+    assert np.all(dens[r >= 5.0] == 0)
+    truth = poses([[-3.0, 1.0, 0.7]], [0.4])
+    dirs = np.array([[1.0, 0.0, 0.0]])
+    wall = BeamLikelihood(room, off, np.random.default_rng(0)).mesh_map.cast_fans(
+        truth[:, :3], (dirs @ geometry.rotation(truth[0]).as_matrix().T)[None])[0, 0]
+    assert wall > 3.0
+    scores = {}
+    for name, cfg in (('off', off), ('on', on)):
+        b = BeamLikelihood(room, cfg, np.random.default_rng(0))
+        scores[name] = [float(b.score(truth, dirs, np.array([wall + d]))[0][0])
+                        for d in (-2.5, 2.5)]
+    assert scores['off'][0] == pytest.approx(scores['off'][1], abs=1e-6)
+    assert scores['on'][0] > scores['on'][1] + 0.02          # tempered by map_weight 0.05
+    with pytest.raises(ConfigError, match='map_short_weight'):
+        BeamLikelihood(room, FilterConfig(map_short_weight=0.4), np.random.default_rng(0))
+
+
 def test_config_errors(room, rng):
     with pytest.raises(ConfigError, match='map_beams'):
         BeamLikelihood(room, FilterConfig(map_beams=0), rng)

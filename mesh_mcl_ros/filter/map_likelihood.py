@@ -7,7 +7,8 @@ scan can also be checked against it at every particle, as classic MCL does with 
 (Open3D ``RaycastingScene``, one call for all particles), and each measured range ``r``
 scores against the mesh's range ``r_map`` along the same beam as
 
-    p(r | pose) = z_hit N(r - r_map; 0, sigma(r)^2) + (1 - z_hit) / r_max
+    p(r | pose) = z_hit N(r - r_map; 0, sigma(r)^2) + z_rand / r_max
+                  [+ z_short lam exp(-lam r) / (1 - exp(-lam r_map))  for r < r_map]
 
 with ``sigma(r) = map_sigma_m + map_sigma_per_m * r`` (the particle's roll / pitch errors move
 far points more than near ones) and the uniform term standing for clutter, people and changed
@@ -60,6 +61,12 @@ class BeamLikelihood:
         if not 0.0 < cfg.map_hit_weight <= 1.0:
             raise ConfigError(f'filter.map_hit_weight must lie in (0, 1], got '
                               f'{cfg.map_hit_weight}')
+        if cfg.map_short_weight < 0 or cfg.map_hit_weight + cfg.map_short_weight > 1.0 \
+                or (cfg.map_short_weight > 0 and cfg.map_short_rate_per_m <= 0):
+            raise ConfigError('filter.map_short_weight must be >= 0 with map_hit_weight + '
+                              'map_short_weight <= 1, and map_short_rate_per_m > 0, got '
+                              f'{cfg.map_short_weight} / {cfg.map_hit_weight} / '
+                              f'{cfg.map_short_rate_per_m}')
         if cfg.map_sigma_m <= 0 or cfg.map_sigma_per_m < 0 or cfg.map_max_range_m <= 0 \
                 or cfg.map_weight < 0:
             raise ConfigError('filter.map_sigma_m and map_max_range_m must be > 0, '
@@ -137,6 +144,18 @@ class BeamLikelihood:
                                 log_w[modes])
         return cand[best]
 
+    def _log_short(self, ranges: np.ndarray, expected: np.ndarray) -> np.ndarray:
+        """``(N, M)`` log of the short-reading term ``z_short * lam * exp(-lam r) / (1 -
+        exp(-lam r_map))`` for ``r < r_map``, ``-inf`` beyond (Probabilistic Robotics, Eq.
+        6.7): something in front of the mapped surface -- clutter, people, a panel the map
+        does not have -- is likelier near the sensor and never behind the wall."""
+        c = self.cfg
+        lam = c.map_short_rate_per_m
+        r = ranges[None, :]
+        norm = -np.expm1(-lam * np.maximum(expected, 1e-3))
+        out = np.log(c.map_short_weight * lam) - lam * r - np.log(norm)
+        return np.where(r < expected, out, -np.inf)
+
     def score(self, particles: np.ndarray, dirs: np.ndarray, ranges: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
         """``((N,) map_weight * sum of log p over the beams, (N,) inlier share)`` of the beams
@@ -152,9 +171,13 @@ class BeamLikelihood:
         log_hit = np.log(c.map_hit_weight) - 0.5 * z * z \
             - np.log(np.sqrt(2.0 * np.pi) * sigma)[None, :]
         if c.map_hit_weight < 1.0:
-            log_rand = np.log1p(-c.map_hit_weight) - np.log(c.map_max_range_m)
-            log_p = np.logaddexp(log_hit, log_rand)
-            inliers = (log_hit > log_rand).mean(axis=1)
+            z_rand = 1.0 - c.map_hit_weight - c.map_short_weight
+            log_other = np.full((1, len(ranges)), np.log(z_rand) - np.log(c.map_max_range_m)) \
+                if z_rand > 0 else np.full((1, len(ranges)), -np.inf)
+            if c.map_short_weight > 0:
+                log_other = np.logaddexp(log_other, self._log_short(ranges, expected))
+            log_p = np.logaddexp(log_hit, log_other)
+            inliers = (log_hit > log_other).mean(axis=1)
         else:
             log_p = log_hit
             inliers = np.ones(len(particles))
