@@ -29,6 +29,8 @@
       nomotion_update_rate_hz: 1.0
       odom_tolerance_s: 0.2
       odom_buffer_s: 10.0
+      # no pose interpolated across a longer gap in the odometry: its clouds are dropped
+      odom_max_gap_s: 1.0
       max_predict_dt_s: 10.0
       time_jump_threshold_s: 1.0
       diagnostics_period_s: 1.0

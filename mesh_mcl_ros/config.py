@@ -676,6 +676,11 @@ class NodeConfig:
     odom_tolerance_s: float = 0.2
     #: Odometry history kept for interpolation at cloud stamps, seconds.
     odom_buffer_s: float = 10.0
+    #: A cloud stamped inside a gap of more than this between two odometry samples is
+    #: dropped (``dropped_odom_gap``): a bag with a lost stretch of odometry gives no pose
+    #: in between, and a straight line across it would be a guess. The next cloud after the
+    #: gap gets the odometry's own motion across it. Seconds; 0: no limit. Paper: silent.
+    odom_max_gap_s: float = 1.0
     #: De-skew: clouds with per-point times (PandarXT ``timestamp``, Velodyne ``time``,
     #: Ouster ``t``) are moved into the sensor frame at the header stamp with the buffered
     #: odometry before the model and the registration (a 1 m/s robot smears a 10 Hz sweep by

@@ -11,7 +11,8 @@ One update (:meth:`Localizer.process`), gated like nav2_amcl:
 
 1. drop the cloud if it is not newer than the newest one processed (stale); a time jump
    backwards in the odometry resets the localizer (global re-initialisation);
-2. interpolate the odometry at the cloud stamp (no odometry there: dropped);
+2. interpolate the odometry at the cloud stamp (no odometry there, or a gap of more than
+   ``node.odom_max_gap_s`` around it: dropped);
 3. skip it if the last update is less than ``1 / max_update_rate_hz`` ago (rate limit, not a
    drop), or if the base moved less than ``update_min_d`` / ``update_min_a`` and the last
    update is less than ``1 / nomotion_update_rate_hz`` ago;
@@ -29,6 +30,7 @@ import bisect
 import dataclasses
 from dataclasses import dataclass
 import logging
+import math
 import threading
 import time
 from typing import Any, Callable, Optional
@@ -62,6 +64,7 @@ class Counters:
     no_motion: int = 0          #: skipped: moved less than update_min_d / update_min_a
     dropped_stale: int = 0      #: not newer than the newest cloud processed
     dropped_no_odom: int = 0    #: no odometry at the cloud stamp
+    dropped_odom_gap: int = 0   #: the cloud stamp falls in a gap of the odometry (max_gap_s)
     dropped_invalid: int = 0    #: nothing usable left after preprocessing
     odom_out_of_order: int = 0  #: odometry samples not newer than the newest one (ignored)
     resets: int = 0             #: time jumps backwards -> global re-initialisation
@@ -75,7 +78,8 @@ class Counters:
 
     @property
     def dropped(self) -> int:
-        return self.dropped_stale + self.dropped_no_odom + self.dropped_invalid
+        return self.dropped_stale + self.dropped_no_odom + self.dropped_odom_gap \
+            + self.dropped_invalid
 
 
 @dataclass(frozen=True)
@@ -165,11 +169,14 @@ class OdometryBuffer:
                 del self._poses[:cut]
             return True
 
-    def at(self, stamp: float, tolerance_s: float) -> Optional[np.ndarray]:
+    def at(self, stamp: float, tolerance_s: float,
+           max_gap_s: float = math.inf) -> Optional[np.ndarray]:
         """The pose ``(7,)`` at ``stamp``, or None when the buffer does not cover it.
 
         Stamps up to ``tolerance_s`` past the newest sample get the newest pose; stamps
-        before the oldest sample are not covered.
+        before the oldest sample are not covered, nor are stamps strictly inside a gap of
+        more than ``max_gap_s`` between two samples (where the robot may have done anything
+        but move in a straight line).
         """
         with self._lock:
             if not self._stamps:
@@ -182,6 +189,10 @@ class OdometryBuffer:
                 return None
             t0, t1 = self._stamps[i - 1], self._stamps[i]
             p0, p1 = self._poses[i - 1], self._poses[i]
+        if stamp == t0:
+            return p0.copy()
+        if t1 - t0 > max_gap_s:
+            return None
         return interpolate_pose(p0, p1, (stamp - t0) / (t1 - t0))
 
 
@@ -208,6 +219,7 @@ def validate_config(cfg: Config) -> None:
          'must be >= 0 (0: no updates without motion)'),
         ('node.odom_tolerance_s', node.odom_tolerance_s >= 0, 'must be >= 0 seconds'),
         ('node.odom_buffer_s', node.odom_buffer_s > 0, 'must be > 0 seconds'),
+        ('node.odom_max_gap_s', node.odom_max_gap_s >= 0, 'must be >= 0 seconds (0: no limit)'),
         ('node.max_predict_dt_s', node.max_predict_dt_s > 0, 'must be > 0 seconds'),
         ('node.time_jump_threshold_s', node.time_jump_threshold_s > 0, 'must be > 0 seconds'),
         ('node.transform_tolerance_s', node.transform_tolerance_s >= 0,
@@ -325,6 +337,9 @@ class Localizer:
             storey_hedge=hedge,
             motion_frame=None if self._identity_extrinsic else self.extrinsic.copy())
         self.odometry = OdometryBuffer(config.node.odom_buffer_s)
+        #: no pose is interpolated across a longer gap in the odometry (node.odom_max_gap_s)
+        self._max_gap = config.node.odom_max_gap_s if config.node.odom_max_gap_s > 0 \
+            else math.inf
         self.counters = Counters()
         self._reset_lock = threading.Lock()
         self._pending_reset: Optional[str] = None
@@ -372,9 +387,12 @@ class Localizer:
             # stamped in the past is stale, so one bogus stamp cannot wipe the filter.
             self.counters.dropped_stale += 1
             return None
-        odom = self.odometry.at(stamp, node.odom_tolerance_s)
+        odom = self.odometry.at(stamp, node.odom_tolerance_s, self._max_gap)
         if odom is None:
-            self.counters.dropped_no_odom += 1
+            if self.odometry.at(stamp, node.odom_tolerance_s) is None:
+                self.counters.dropped_no_odom += 1
+            else:
+                self.counters.dropped_odom_gap += 1
             return None
         self._newest_cloud = stamp
         if not self._due(stamp, odom):
@@ -504,7 +522,8 @@ class Localizer:
         bins = max(1, int(self.config.node.deskew_bins))
         edges = np.linspace(lo, hi, bins + 1)
         centres = 0.5 * (edges[:-1] + edges[1:])
-        poses = [self.odometry.at(float(t), self.config.node.odom_tolerance_s) for t in centres]
+        poses = [self.odometry.at(float(t), self.config.node.odom_tolerance_s, self._max_gap)
+                 for t in centres]
         if any(p is None for p in poses):
             self.counters.deskew_skipped += 1
             return points

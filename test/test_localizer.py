@@ -129,6 +129,46 @@ def test_odometry_buffer_interpolates_and_bounds():
     assert len(buf) <= 12 and buf.at(2.5, 0.1) is None
 
 
+def test_no_pose_is_made_up_across_a_gap_in_the_odometry(rng):
+    """``node.odom_max_gap_s``: a stamp strictly inside a longer gap between two odometry
+    samples has no pose (the buffer) and its cloud is dropped as ``dropped_odom_gap``, not as
+    having no odometry; a stamp on a sample is covered; the first cloud after the gap updates
+    with the odometry's own motion across it, and 0 switches the limit off."""
+    buf = OdometryBuffer(max_age_s=10.0)
+    p0 = geometry.make_pose([0, 0, 0], geometry.quat_from_yaw(0.0))
+    p1 = geometry.make_pose([3, 0, 0], geometry.quat_from_yaw(np.pi / 2))
+    buf.add(1.0, p0)
+    buf.add(4.0, p1)
+    assert buf.at(2.0, 0.1, max_gap_s=1.0) is None
+    np.testing.assert_allclose(buf.at(1.0, 0.1, max_gap_s=1.0), p0)
+    np.testing.assert_allclose(buf.at(4.0, 0.1, max_gap_s=1.0), p1)
+    np.testing.assert_allclose(buf.at(2.0, 0.1)[:3], [1.0, 0.0, 0.0])    # no limit
+
+    stamps, base = walk(8.0)
+    odom = odom_of(base)
+    t = stamps - stamps[0]
+    lost = (t > 2.9) & (t < 4.1)                            # 1.2 s of odometry lost
+    clouds = stamps[::5] + 0.004                                  # 10 Hz, between samples
+    kept = stamps[~lost]
+    before, after = kept[kept < stamps[0] + 3.0][-1], kept[kept > stamps[0] + 4.0][0]
+    inside = int(np.sum((clouds > before) & (clouds < after)))
+    assert after - before > 1.0 and inside >= 11
+    for limit, gap_drops in ((1.0, inside), (0.0, 0)):
+        loc, _ = make(small_config(max_update_rate_hz=10.0, odom_max_gap_s=limit), stamps,
+                      base)
+        for i in np.flatnonzero(~lost):       # as a bag replay has it: odometry first
+            loc.add_odometry(stamps[i], odom[i])
+        updates = [loc.process(c, cloud(rng)) for c in clouds]
+        c = loc.counters
+        assert c.dropped_odom_gap == gap_drops and c.dropped == gap_drops
+        if limit > 0:       # the first cloud after the gap updates, moved by the odometry
+            k = int(np.argmax(clouds > after))
+            assert updates[k] is not None
+            np.testing.assert_allclose(updates[k].pose[:2], base[5 * k, :2], atol=0.3)
+    with pytest.raises(ConfigError, match='odom_max_gap_s'):
+        make(small_config(odom_max_gap_s=-1.0), stamps, base)
+
+
 def test_converges_and_applies_extrinsic(rng):
     stamps, base = walk(30.0)
     loc, src = make(small_config(max_update_rate_hz=2.0), stamps, base)

@@ -54,6 +54,9 @@ class BagRun:
         parts = []
         if c.dropped_no_odom:
             parts.append(f'{c.dropped_no_odom} without odometry at their stamp')
+        if c.dropped_odom_gap:
+            parts.append(f'{c.dropped_odom_gap} inside a gap of the odometry longer than '
+                         'node.odom_max_gap_s')
         if self.clouds_rejected:
             parts.append(f'{self.clouds_rejected} with a rejected PointCloud2 layout')
         if c.dropped_stale:

@@ -418,6 +418,7 @@ class LocalizerNode(LifecycleNode):
                  stop: Optional[threading.Event] = None) -> None:
         self._last_stamp_ns = stamp_ns
         no_odom = self.localizer.counters.dropped_no_odom
+        gaps = self.localizer.counters.dropped_odom_gap
         try:
             update = self.localizer.process(stamp_ns / conversions.NS_PER_S, points, times)
         except MeshMclError as exc:
@@ -440,6 +441,14 @@ class LocalizerNode(LifecycleNode):
                     f'odometry: this one is stamped {stamp_ns / conversions.NS_PER_S:.3f} s, '
                     f'{have} (node.odom_tolerance_s {self.config.node.odom_tolerance_s}); '
                     'do the clouds and the odometry share a clock (use_sim_time)?',
+                    throttle_duration_sec=WARN_THROTTLE_S)
+            if self.localizer.counters.dropped_odom_gap > gaps:
+                self.get_logger().warning(
+                    f'{self.localizer.counters.dropped_odom_gap} cloud(s) dropped inside a gap '
+                    f'of the odometry longer than node.odom_max_gap_s '
+                    f'{self.config.node.odom_max_gap_s} s (this one stamped '
+                    f'{stamp_ns / conversions.NS_PER_S:.3f} s); the next cloud after it gets '
+                    "the odometry's motion across the gap",
                     throttle_duration_sec=WARN_THROTTLE_S)
             return
         frame = self.config.node.global_frame_id
@@ -541,6 +550,7 @@ class LocalizerNode(LifecycleNode):
             'superseded_gated': self.counters.superseded_gated,
             'dropped_stale': loc.dropped_stale,
             'dropped_no_odom': loc.dropped_no_odom,
+            'dropped_odom_gap': loc.dropped_odom_gap,
             'dropped_invalid': loc.dropped_invalid,
             'rate_limited': loc.rate_limited,
             'no_motion': loc.no_motion,
