@@ -174,6 +174,35 @@ def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
     assert 'no cloud updated the filter' in caplog.text
 
 
+def test_localize_bag_drops_the_clouds_inside_a_gap_of_the_odometry(tmp_path, capsys):
+    """1.4 s of the odometry lost from the bag: the seven clouds stamped inside the gap are
+    dropped and named (``node.odom_max_gap_s``), the others update."""
+    from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
+    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
+
+    cfg = _tiny_config()
+    building = _hall_building(cfg)
+    _tiny_model(tmp_path / 'tiny.pt', building, cfg)
+    rng = np.random.default_rng(0)
+    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor, full=True), cfg.noise)
+    pose = building.sampler.sample(1, rng)[0]
+    with bag_io.BagWriter(tmp_path / 'bag', 'mcap') as bag:
+        for k in range(160):
+            t = 1_000_000_000 * 100 + k * 20_000_000
+            if not 40 < k < 110:
+                bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', geometry.IDENTITY)
+            if k % 10 == 5:
+                bag.write_cloud(TOPICS.points, t, 'lidar', xt32_cloud(sim, pose, t / 1e9, rng))
+    assert main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
+                 '--mesh', 'hall', '--json', '--out', str(tmp_path / 'out'),
+                 '--set', 'node.max_update_rate_hz=100', 'node.nomotion_update_rate_hz=100']) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary['counters']['dropped_odom_gap'] == 7          # k = 45, 55, ..., 105
+    assert summary['counters']['dropped_no_odom'] == 0
+    assert summary['updates'] == 16 - 7
+    assert '7 inside a gap of the odometry' in summary['dropped']
+
+
 def test_localize_bag_without_a_model_is_seeded_by_the_search(tmp_path, capsys):
     """No ``--model``: the first cloud's single-scan search in the mesh seeds the filter
     (``locate.seed_filter=auto``), the map likelihood alone weighs it."""
