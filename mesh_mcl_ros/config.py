@@ -470,7 +470,12 @@ class FilterConfig:
     #: of the mass (taken from the uniform term, ``z_rand = 1 - map_hit_weight -
     #: map_short_weight``) on readings in front of the mapped surface, falling off as
     #: ``exp(-map_short_rate_per_m * r)``: clutter and people are met near the sensor, never
-    #: behind a wall. 0 switches it off.
+    #: behind a wall (nav2_amcl's ``z_short`` / ``lambda_short``). 0 switches it off -- the
+    #: default: measured with the shipped apartment model, evaluation seed 2, filter seeds
+    #: 3-5, map-mode Recall@1 m Continuous / Reinit (``docs/studies/beam_focus/
+    #: filter_study.py``), 0.2 at rate 0.3 gave light as-built 0.883 / 0.767 -> 0.916 /
+    #: 0.778, heavy 0.769 / 0.672 -> 0.780 / 0.611 (Reinit lower on every seed): a gain
+    #: where the site differs little, a loss for a fresh fix where it differs most.
     map_short_weight: float = 0.0
     map_short_rate_per_m: float = 0.3
     map_max_range_m: float = 20.0
