@@ -272,8 +272,7 @@ def walk_rows(result):
             else [''] * len(xyz)
 
     def fmt(v) -> str:
-        return '' if v is None or (isinstance(v, float) and not np.isfinite(v)) \
-            else f'{float(v):.4f}'
+        return '' if v is None or not np.isfinite(float(v)) else f'{float(v):.4f}'
 
     lengths = [len(seq) for seq in result.sequences]
     walk = np.repeat(np.arange(len(lengths)), lengths)
