@@ -144,9 +144,11 @@ def test_localize_bag_cli_default_factory(tmp_path, capsys):
     assert err == 1 and 'trained for mesh' in capsys.readouterr().err
 
 
-def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
-    """Odometry on a simulated clock (100 s ...) never covers clouds stamped in 2020: no
-    update, so the command says why (counts and both time ranges) and exits non-zero."""
+def _standing_bag_with_a_tiny_model(tmp_path, steps: int, odom_kept, cloud_at,
+                                    cloud_stamp=lambda t: t) -> None:
+    """``tmp_path / 'bag'``: identity odometry every 20 ms of the ``steps`` for which
+    ``odom_kept(k)``, an XT32 cloud of one standing pose in the hall where ``cloud_at(k)``,
+    stamped ``cloud_stamp(t)`` ns (logged at ``t``); ``tmp_path / 'tiny.pt'``: a tiny model."""
     from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
     from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
 
@@ -157,13 +159,22 @@ def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
     sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor, full=True), cfg.noise)
     pose = building.sampler.sample(1, rng)[0]
     with bag_io.BagWriter(tmp_path / 'bag', 'mcap') as bag:
-        for k in range(50):
+        for k in range(steps):
             t = 1_000_000_000 * 100 + k * 20_000_000
-            bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', geometry.IDENTITY)
-            if k % 10 == 0:
-                stamp = 1_600_000_000_000_000_000 + k * 20_000_000
+            if odom_kept(k):
+                bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', geometry.IDENTITY)
+            if cloud_at(k):
+                stamp = cloud_stamp(t)
                 bag.write_cloud(TOPICS.points, stamp, 'lidar',
                                 xt32_cloud(sim, pose, stamp / 1e9, rng), log_time_ns=t)
+
+
+def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
+    """Odometry on a simulated clock (100 s ...) never covers clouds stamped in 2020: no
+    update, so the command says why (counts and both time ranges) and exits non-zero."""
+    _standing_bag_with_a_tiny_model(
+        tmp_path, 50, lambda k: True, lambda k: k % 10 == 0,
+        lambda t: 1_600_000_000_000_000_000 + (t - 100_000_000_000))
     code = main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
                  '--mesh', 'hall', '--json', '--out', str(tmp_path / 'out')])
     assert code == 1
@@ -177,22 +188,8 @@ def test_localize_bag_says_why_nothing_happened(tmp_path, capsys, caplog):
 def test_localize_bag_drops_the_clouds_inside_a_gap_of_the_odometry(tmp_path, capsys):
     """1.4 s of the odometry lost from the bag: the seven clouds stamped inside the gap are
     dropped and named (``node.odom_max_gap_s``), the others update."""
-    from mesh_mcl_ros.ros.sim_clouds import xt32_cloud
-    from mesh_mcl_ros.lidar import get_pattern, LidarSimulator
-
-    cfg = _tiny_config()
-    building = _hall_building(cfg)
-    _tiny_model(tmp_path / 'tiny.pt', building, cfg)
-    rng = np.random.default_rng(0)
-    sim = LidarSimulator(building.mesh_map, get_pattern(cfg.sensor, full=True), cfg.noise)
-    pose = building.sampler.sample(1, rng)[0]
-    with bag_io.BagWriter(tmp_path / 'bag', 'mcap') as bag:
-        for k in range(160):
-            t = 1_000_000_000 * 100 + k * 20_000_000
-            if not 40 < k < 110:
-                bag.write_odometry(TOPICS.odom, t, 'odom', 'base_link', geometry.IDENTITY)
-            if k % 10 == 5:
-                bag.write_cloud(TOPICS.points, t, 'lidar', xt32_cloud(sim, pose, t / 1e9, rng))
+    _standing_bag_with_a_tiny_model(tmp_path, 160, lambda k: not 40 < k < 110,
+                                    lambda k: k % 10 == 5)
     assert main(['localize-bag', str(tmp_path / 'bag'), '--model', str(tmp_path / 'tiny.pt'),
                  '--mesh', 'hall', '--json', '--out', str(tmp_path / 'out'),
                  '--set', 'node.max_update_rate_hz=100', 'node.nomotion_update_rate_hz=100']) == 0

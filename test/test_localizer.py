@@ -383,6 +383,37 @@ def test_an_initial_yaw_spread_turns_about_the_map_vertical_with_a_tilted_lidar(
     assert np.abs(turn[:, :2]).max() < 1e-3                          # ... and nothing else
 
 
+def _stand_still_one_second(extrinsic, trans_per_s: float, rot_per_s: float) -> dict:
+    """A 4000-particle localizer on a LiDAR mounted at ``extrinsic``, initialised exactly
+    on a base pose and predicted for 1 s of standing still, with x-y noise ``trans_per_s``
+    and yaw noise ``rot_per_s`` only: ``{'base' | 'lidar': (base poses, LiDAR poses)}``,
+    the noise drawn about the base (the default) or about the LiDAR (frame left out)."""
+    class NoSource:
+        def predict(self, points):
+            raise AssertionError('not called')
+
+    cfg = Config()
+    cfg.set('filter.num_particles', 4000)
+    for key, value in (('trans_per_m', 0.0), ('trans_per_s', trans_per_s),
+                       ('rot_per_rad', 0.0), ('rot_per_s', rot_per_s), ('z_factor', 0.0),
+                       ('rp_factor', 0.0)):
+        cfg.set(f'motion.{key}', value)
+    cfg.node.lidar_extrinsic = [float(v) for v in extrinsic]
+    out = {}
+    for frame in ('base', 'lidar'):
+        loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
+                        np.random.default_rng(0))
+        if frame == 'lidar':
+            loc.filter.motion_frame = None
+        loc.set_initial_pose(STILL_BASE, np.diag([1e-12] * 6))
+        loc.filter.predict(geometry.IDENTITY, 1.0)
+        out[frame] = (loc.particle_poses(), loc.filter.particles.copy())
+    return out
+
+
+STILL_BASE = geometry.make_pose([2.0, 3.0, 0.0], geometry.quat_from_yaw(0.5))
+
+
 def test_a_tilted_mounts_motion_noise_is_about_the_robots_axes():
     """Particles are LiDAR poses; with a LiDAR pitched 30 degrees on its base the motion
     noise is drawn about the base's axes (``ParticleFilter.motion_frame``): yaw noise
@@ -391,28 +422,11 @@ def test_a_tilted_mounts_motion_noise_is_about_the_robots_axes():
     and its x-y noise height."""
     from scipy.spatial.transform import Rotation
 
-    class NoSource:
-        def predict(self, points):
-            raise AssertionError('not called')
-
-    cfg = Config()
-    cfg.set('filter.num_particles', 4000)
-    for key, value in (('trans_per_m', 0.0), ('trans_per_s', 0.1), ('rot_per_rad', 0.0),
-                       ('rot_per_s', 0.1), ('z_factor', 0.0), ('rp_factor', 0.0)):
-        cfg.set(f'motion.{key}', value)
     tilt = Rotation.from_euler('y', 30, degrees=True).as_quat()
-    cfg.node.lidar_extrinsic = [0.1, 0.0, 0.5, *map(float, tilt)]
     spreads = {}
-    for frame in ('base', 'lidar'):
-        loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
-                        np.random.default_rng(0))
-        if frame == 'lidar':
-            loc.filter.motion_frame = None
-        base = geometry.make_pose([2.0, 3.0, 0.0], geometry.quat_from_yaw(0.5))
-        loc.set_initial_pose(base, np.diag([1e-12] * 5 + [1e-12]))
-        loc.filter.predict(geometry.IDENTITY, 1.0)          # standing still for 1 s
-        poses = loc.particle_poses()                        # base poses in the map
-        turn = (geometry.rotation(poses) * geometry.rotation(base).inv()).as_rotvec()
+    for frame, (poses, _) in _stand_still_one_second([0.1, 0.0, 0.5, *tilt], 0.1,
+                                                     0.1).items():
+        turn = (geometry.rotation(poses) * geometry.rotation(STILL_BASE).inv()).as_rotvec()
         spreads[frame] = (turn.std(axis=0), poses[:, :3].std(axis=0))
     (rot, pos) = spreads['base']
     np.testing.assert_allclose(rot[2], 0.1, rtol=0.05)                 # the yaw spread ...
@@ -427,35 +441,14 @@ def test_a_turn_swings_a_lidar_mounted_ahead_of_the_base_on_its_lever_arm():
     ahead of the base, the base stays where it stands (its heading spreads) and the LiDAR
     swings on the lever arm. About the LiDAR's origin (the frame left out) the LiDAR would
     turn on the spot and the base swing 0.5 m x 0.1 rad = 5 cm around it."""
-    class NoSource:
-        def predict(self, points):
-            raise AssertionError('not called')
-
-    cfg = Config()
-    cfg.set('filter.num_particles', 4000)
-    for key, value in (('trans_per_m', 0.0), ('trans_per_s', 0.0), ('rot_per_rad', 0.0),
-                       ('rot_per_s', 0.1), ('z_factor', 0.0), ('rp_factor', 0.0)):
-        cfg.set(f'motion.{key}', value)
-    cfg.node.lidar_extrinsic = [0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0]
-    spreads = {}
-    for frame in ('base', 'lidar'):
-        loc = Localizer(cfg, NoSource(), lambda n, r: np.tile(geometry.IDENTITY, (n, 1)),
-                        np.random.default_rng(0))
-        if frame == 'lidar':
-            loc.filter.motion_frame = None
-        base = geometry.make_pose([2.0, 3.0, 0.0], geometry.quat_from_yaw(0.5))
-        loc.set_initial_pose(base, np.diag([1e-12] * 6))
-        loc.filter.predict(geometry.IDENTITY, 1.0)          # standing still for 1 s
-        poses = loc.particle_poses()                        # base poses in the map
-        spreads[frame] = (geometry.yaw_of(poses[:, 3:]).std(), poses[:, :3].std(axis=0),
-                          loc.filter.particles[:, :3].std(axis=0))
-    yaw, base_xyz, lidar_xyz = spreads['base']
-    np.testing.assert_allclose(yaw, 0.1, rtol=0.05)
-    assert base_xyz.max() < 1e-5                                      # the base stands still
-    np.testing.assert_allclose(np.hypot(*lidar_xyz[:2]), 0.05, rtol=0.1)   # the LiDAR swings
-    yaw, base_xyz, lidar_xyz = spreads['lidar']
-    np.testing.assert_allclose(np.hypot(*base_xyz[:2]), 0.05, rtol=0.1)
-    assert lidar_xyz.max() < 1e-5
+    runs = _stand_still_one_second([0.5, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0], 0.0, 0.1)
+    base, lidar = runs['base']
+    np.testing.assert_allclose(geometry.yaw_of(base[:, 3:]).std(), 0.1, rtol=0.05)
+    assert base[:, :3].std(axis=0).max() < 1e-5                       # the base stands still
+    np.testing.assert_allclose(np.hypot(*lidar[:, :2].std(axis=0)), 0.05, rtol=0.1)  # swings
+    base, lidar = runs['lidar']
+    np.testing.assert_allclose(np.hypot(*base[:, :2].std(axis=0)), 0.05, rtol=0.1)
+    assert lidar[:, :3].std(axis=0).max() < 1e-5
 
 
 def test_settings_a_model_file_overrides_are_named():
