@@ -20,7 +20,7 @@ from mesh_mcl_ros.errors import MeshMclError
 
 #: subcommand module names under mesh_mcl_ros.commands, in --help order.
 COMMAND_MODULES = (
-    'demo', 'world', 'simulate', 'train', 'export', 'evaluate', 'bench',
+    'demo', 'world', 'simulate', 'train', 'export', 'evaluate', 'misses', 'bench',
     'localize_bag', 'simulate_bag', 'config_cmd', 'inspect', 'locate', 'reconstruct',
 )
 

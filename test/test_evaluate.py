@@ -287,6 +287,56 @@ def test_walks_file_holds_every_scored_step(setup, tmp_path):
     assert {r['walk'] for r in rows} == {str(i) for i in range(len(sequences))}
 
 
+def test_misses_add_up_to_the_tables_and_tell_a_storey_from_a_place(setup, tmp_path, capsys):
+    """``mesh-mcl misses``: per method the recall of results.json, as many missed steps as
+    the runs of misses hold, each run within one walk; a cloud one storey up at the right
+    x, y is a ``storey`` miss, one across the floor plan a ``place`` miss."""
+    from mesh_mcl_ros.cli import main
+    from mesh_mcl_ros.evaluation.misses import misses, PLACE, read_walks, STOREY
+    from mesh_mcl_ros.evaluation.report import WALKS_COLUMNS, write_walks
+
+    _, _, _, result = setup
+    write_walks(tmp_path, result)
+    rows = read_walks(tmp_path)
+    out = result.to_json()
+    for mode, table in (('continuous', out['mcl']['continuous']),
+                        ('place', out['place_recognition'])):
+        found = misses(rows, mode)
+        assert [m.method for m in found] == list(table)
+        for m in found:
+            assert m.recall == pytest.approx(table[m.method]['recall@1'], abs=1e-9)
+            assert sum(x.steps for x in m.misses) == round((1 - m.recall) * m.scored)
+            assert all(x.last_step - x.first_step + 1 >= x.steps for x in m.misses)
+    # made-up rows: truth on storey 0; three steps one storey up at the right x, y, then
+    # two steps 5 m off on the right storey (one run, mostly a storey miss), then a hit
+
+    def row(step, ex, ez, es):
+        values = dict(zip(WALKS_COLUMNS, ['continuous', 'm', '0', str(step), '1', '1', '0.7',
+                                          str(ex), '1', str(ez), '', '', '', '0', es]))
+        values['error_m'] = str(np.hypot(ex - 1, ez - 0.7))
+        return values
+    made = [row(1, 1.0, 3.7, '1'), row(2, 1.0, 3.7, '1'), row(3, 1.2, 3.7, '1'),
+            row(4, 6.0, 0.7, '0'), row(5, 6.0, 0.7, '0'), row(6, 1.1, 0.7, '0')]
+    (m,) = misses(made)
+    assert [(x.first_step, x.last_step, x.kind) for x in m.misses] == [(1, 5, STOREY)]
+    assert m.misses[0].wrong_storey == pytest.approx(0.6)           # mostly one floor off
+    made[3], made[4] = row(4, 1.0, 0.7, '0'), row(5, 6.0, 0.7, '0')
+    (m,) = misses(made)
+    assert [(x.first_step, x.last_step, x.kind) for x in m.misses] == [(1, 3, STOREY),
+                                                                       (5, 5, PLACE)]
+    assert m.lost_to(STOREY) == 3 and m.lost_to(PLACE) == 1
+    assert m.recall == pytest.approx(2 / 6)
+    # the command
+    assert main(['misses', str(tmp_path), '--method', 'decoder_conf', '--json']) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert set(printed) == {'decoder_conf'}
+    assert printed['decoder_conf']['recall'] == pytest.approx(
+        out['mcl']['continuous']['decoder_conf']['recall@1'])
+    assert main(['misses', str(tmp_path), '--method', 'nope']) == 1
+    assert 'no continuous rows for nope' in capsys.readouterr().err
+    assert main(['misses', str(tmp_path / 'none')]) == 1
+
+
 def test_too_short_sequences_refused(setup):
     cfg, building, sequences, _ = setup
     short = [s for s in sequences]
