@@ -172,8 +172,7 @@ class BeamLikelihood:
             - np.log(np.sqrt(2.0 * np.pi) * sigma)[None, :]
         if c.map_hit_weight < 1.0:
             z_rand = 1.0 - c.map_hit_weight - c.map_short_weight
-            log_other = np.full((1, len(ranges)), np.log(z_rand) - np.log(c.map_max_range_m)) \
-                if z_rand > 0 else np.full((1, len(ranges)), -np.inf)
+            log_other = np.log(z_rand) - np.log(c.map_max_range_m) if z_rand > 0 else -np.inf
             if c.map_short_weight > 0:
                 log_other = np.logaddexp(log_other, self._log_short(ranges, expected))
             log_p = np.logaddexp(log_hit, log_other)

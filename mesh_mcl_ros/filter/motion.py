@@ -26,9 +26,35 @@ N = 1000 it is ~20x faster than building scipy ``Rotation`` objects, and the fil
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from mesh_mcl_ros import geometry
 from mesh_mcl_ros.config import MotionConfig
 from mesh_mcl_ros.errors import InputError
+
+
+@dataclass(frozen=True)
+class NoiseFrame:
+    """The particles' (LiDAR) frame on the robot's base, ready for :func:`apply_motion`:
+    ``lever`` (3,) its origin and ``rotation`` (3, 3) its axes in the base frame."""
+
+    lever: np.ndarray
+    rotation: np.ndarray
+
+    @classmethod
+    def from_pose(cls, pose: np.ndarray) -> 'NoiseFrame':
+        """From the LiDAR's pose on the base ``(7,)`` ``[x y z qx qy qz qw]`` (the extrinsic).
+
+        Raises:
+            InputError: not a finite (7,) pose.
+        """
+        pose = np.asarray(pose, dtype=np.float64).reshape(-1)
+        if pose.shape != (7,) or not np.all(np.isfinite(pose)):
+            raise InputError(f'a noise frame must be a finite (7,) pose [x y z qx qy qz qw], '
+                             f'got shape {pose.shape}')
+        return cls(pose[:3].copy(), geometry.rotation(pose).as_matrix())
 
 
 def motion_sigmas(delta: np.ndarray, dt_s: float, cfg: MotionConfig) -> np.ndarray:
@@ -47,12 +73,12 @@ def motion_sigmas(delta: np.ndarray, dt_s: float, cfg: MotionConfig) -> np.ndarr
 
 def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: MotionConfig,
                  rng: np.random.Generator,
-                 noise_frame: np.ndarray | None = None) -> np.ndarray:
+                 noise_frame: NoiseFrame | None = None) -> np.ndarray:
     """Move particles ``(N, 7)`` (map-frame poses) by the odometry ``delta`` ``(7,)`` with
     per-particle noise (module docstring) -> new ``(N, 7)`` poses.
 
-    ``noise_frame``: None, or the ``(7,)`` pose ``(t, R)`` of the particles' frame in the
-    frame the noise is drawn in (the LiDAR's pose on the base: the extrinsic). A noise
+    ``noise_frame``: None, or the :class:`NoiseFrame` ``(t, R)`` of the particles' frame in
+    the frame the noise is drawn in (the LiDAR's pose on the base: the extrinsic). A noise
     motion ``N = (n_t, exp(n_r))`` of the base acts on the LiDAR as ``T^-1 N T``: rotation
     vector ``R^T n_r`` and translation ``R^T (n_t + exp(n_r) t - t)``, the last term the
     swing of the lever arm ``t``."""
@@ -68,16 +94,11 @@ def apply_motion(particles: np.ndarray, delta: np.ndarray, dt_s: float, cfg: Mot
     noise = rng.standard_normal((n, 6))
     noise *= sigma
     if noise_frame is not None:
-        frame = np.asarray(noise_frame, float).reshape(-1)
-        if frame.shape != (7,) or not np.all(np.isfinite(frame)):
-            raise InputError(f'noise_frame must be a finite (7,) pose [x y z qx qy qz qw], '
-                             f'got shape {frame.shape}')
-        lever, q_frame = frame[:3], frame[3:] / np.linalg.norm(frame[3:])
-        if np.any(lever):
+        if np.any(noise_frame.lever):
+            lever = noise_frame.lever
             noise[:, :3] += quat_rotate(quat_from_rotvec(noise[:, 3:]), lever) - lever
         # rows: (R^T n)^T = n^T R, for the translation and the rotation vector alike
-        r = _rotation_matrix(q_frame)
-        noise = (noise.reshape(2 * n, 3) @ r).reshape(n, 6)
+        noise = (noise.reshape(2 * n, 3) @ noise_frame.rotation).reshape(n, 6)
     # rotation vector (roll, pitch, yaw) ~ body x, y, z axes for the small angles involved
     q_noisy = quat_from_rotvec(noise[:, 3:]) @ left_product_matrix(delta[3:7]).T
     t_noisy = delta[:3] + noise[:, :3]
@@ -108,14 +129,6 @@ def left_product_matrix(a: np.ndarray) -> np.ndarray:
                      [z, w, -x, y],
                      [-y, x, w, z],
                      [-x, -y, -z, w]])
-
-
-def _rotation_matrix(q: np.ndarray) -> np.ndarray:
-    """``(3, 3)`` rotation matrix of one unit xyzw quaternion (columns: the rotated axes)."""
-    x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:

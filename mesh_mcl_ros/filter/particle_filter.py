@@ -34,7 +34,7 @@ from mesh_mcl_ros.config import FilterConfig, MotionConfig
 from mesh_mcl_ros.errors import ConfigError, InputError
 from mesh_mcl_ros.filter.estimate import Estimate, estimate_pose
 from mesh_mcl_ros.filter.injection import inject_means
-from mesh_mcl_ros.filter.motion import apply_motion
+from mesh_mcl_ros.filter.motion import apply_motion, NoiseFrame
 from mesh_mcl_ros.filter.resampling import systematic_resample
 from mesh_mcl_ros.filter.storey_test import StoreyTest, storey_band
 from mesh_mcl_ros.filter.weighting import (effective_sample_size, kappa_for,
@@ -64,11 +64,10 @@ class ParticleFilter:
             raise ConfigError(f'filter.kappa_s2r must lie in [0, 1], got {cfg.kappa_s2r}')
         self.cfg = cfg
         self.motion = motion
-        #: None, or the ``(7,)`` pose of the particles' (LiDAR) frame on the robot's base,
-        #: in whose axes and about whose origin the motion noise is drawn
-        #: (``apply_motion``'s ``noise_frame``)
-        self.motion_frame = None if motion_frame is None \
-            else np.asarray(motion_frame, dtype=np.float64)
+        #: None, or the particles' (LiDAR) frame on the robot's base (``motion_frame``: its
+        #: ``(7,)`` pose, converted once), in whose axes and about whose origin the motion
+        #: noise is drawn (``apply_motion``'s ``noise_frame``)
+        self.motion_frame = None if motion_frame is None else NoiseFrame.from_pose(motion_frame)
         self.init_sampler = init_sampler
         self.rng = rng
         #: ``log_likelihood(particles, points) -> (N,)`` or None (the paper's MoG weights).
